@@ -1,0 +1,50 @@
+"""`scanalign info PATH`: what a view folder, sequence, pair scene or dataset holds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from scanalign.cli.common import console, handle_errors
+from scanalign.io.describe import PathSummary, depth_span, describe
+
+
+@handle_errors
+def info_command(path: Path = typer.Argument(..., help="A sequence, pair scene or dataset folder.")):
+    """Describe views, resolution, valid pixels, depth range and what ground truth is there."""
+    summary = describe(path)
+    console.print(f"[bold]{summary.path}[/]: {summary.kind}")
+    if summary.kind == "dataset":
+        _print_dataset(summary)
+    if summary.views:
+        _print_views(summary)
+
+
+def _yes(flag: bool) -> str:
+    return "[green]yes[/]" if flag else "no"
+
+
+def _print_dataset(summary: PathSummary) -> None:
+    for split, count in summary.scene_counts.items():
+        console.print(f"  {split}: {count} pair scenes")
+    for key in ("light", "size", "seed", "generator"):
+        if key in summary.manifest:
+            console.print(f"  {key}: {summary.manifest[key]}")
+
+
+def _print_views(summary: PathSummary) -> None:
+    first = summary.views[0]
+    lo, hi = depth_span(summary)
+    console.print(f"  views: {len(summary.views)}, resolution {first.width}x{first.height}, "
+                  f"depth {lo:.3f} .. {hi:.3f}")
+    console.print(f"  ground-truth poses: {_yes(summary.has_ground_truth_poses)}, "
+                  f"flow: {_yes(summary.has_flow)}, dense flow: {_yes(summary.has_dense_flow)}, "
+                  f"mesh: {_yes(summary.has_mesh)}")
+    table = Table("view", "size", "valid pixels", "depth min", "depth max", "pose")
+    for v in summary.views:
+        table.add_row(str(v.view_id), f"{v.width}x{v.height}",
+                      f"{v.valid_pixels} ({100 * v.valid_pixels / (v.width * v.height):.0f} %)",
+                      f"{v.depth_min:.3f}", f"{v.depth_max:.3f}", _yes(v.has_pose))
+    console.print(table)

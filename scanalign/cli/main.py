@@ -1,0 +1,33 @@
+"""The root app: wires the commands, nothing else."""
+
+from __future__ import annotations
+
+import typer
+
+from scanalign import __version__
+from scanalign.cli import info
+
+app = typer.Typer(
+    name="scanalign",
+    help="Align a turntable sequence of partial RGB-D scans into one fused point cloud.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"scanalign {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    """scanalign: pairwise network poses -> ICP -> pose graph -> fused PLY."""
+
+
+app.command("info")(info.info_command)

@@ -1,0 +1,1 @@
+"""Pure geometric functions: camera maps, rigid transforms, warping."""

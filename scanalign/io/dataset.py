@@ -1,0 +1,48 @@
+"""Datasets on disk (FORMAT.md): train/ and test/ of five-digit pair scenes, dataset.json."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from scanalign.errors import InputError
+from scanalign.io.atomic import write_json
+
+SPLITS = ("train", "test")
+_SCENE = re.compile(r"^\d{5}$")
+MANIFEST = "dataset.json"
+
+
+def scene_folder(root: Path, split: str, index: int) -> Path:
+    return Path(root) / split / f"{index:05d}"
+
+
+def list_scenes(root: Path, split: str) -> list[Path]:
+    """Complete scene folders of a split, in index order (temporary folders are skipped)."""
+    folder = Path(root) / split
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_dir() and _SCENE.match(p.name))
+
+
+def read_manifest(root: Path) -> dict:
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        raise InputError(f"{path}: file is missing (not a scanalign dataset?)")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not valid JSON ({err})") from None
+    if not isinstance(manifest, dict):
+        raise InputError(f"{path}: expected a JSON object")
+    return manifest
+
+
+def write_manifest(root: Path, manifest: dict) -> None:
+    write_json(Path(root) / MANIFEST, manifest)
+
+
+def is_dataset(root: Path) -> bool:
+    root = Path(root)
+    return (root / MANIFEST).is_file() or any((root / s).is_dir() for s in SPLITS)

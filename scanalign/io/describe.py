@@ -1,0 +1,88 @@
+"""What a path holds: a view folder / sequence, a pair scene, a dataset or an RGB-D recording."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scanalign.errors import InputError
+from scanalign.io.dataset import SPLITS, is_dataset, list_scenes, read_manifest
+from scanalign.io.pairs import read_pair
+from scanalign.io.rgbd import is_rgbd_recording, read_rgbd_recording
+from scanalign.io.sequence import read_sequence
+from scanalign.scan import View
+
+
+@dataclass
+class ViewSummary:
+    view_id: int
+    width: int
+    height: int
+    valid_pixels: int
+    depth_min: float
+    depth_max: float
+    has_pose: bool
+
+
+@dataclass
+class PathSummary:
+    """kind: 'sequence', 'pair', 'dataset' or 'rgbd'."""
+
+    path: Path
+    kind: str
+    views: list[ViewSummary] = field(default_factory=list)
+    has_flow: bool = False
+    has_dense_flow: bool = False
+    has_mesh: bool = False
+    scene_counts: dict[str, int] = field(default_factory=dict)
+    manifest: dict = field(default_factory=dict)
+
+    @property
+    def has_ground_truth_poses(self) -> bool:
+        return bool(self.views) and all(v.has_pose for v in self.views)
+
+
+def summarise_view(view_id: int, view: View) -> ViewSummary:
+    valid = view.depth[view.mask]
+    return ViewSummary(view_id, view.shape[1], view.shape[0], int(valid.size),
+                       float(valid.min()), float(valid.max()), view.has_pose)
+
+
+def describe(path: Path) -> PathSummary:
+    """Read what is at `path` (checking it) and summarise it."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: does not exist")
+    if path.is_dir() and is_dataset(path):
+        return _describe_dataset(path)
+    if path.is_dir() and is_rgbd_recording(path):
+        views = read_rgbd_recording(path)
+        return PathSummary(path, "rgbd", [summarise_view(i, v) for i, v in enumerate(views)])
+    if (path / "flow0.png").is_file():
+        pair = read_pair(path)
+        return PathSummary(path, "pair", [summarise_view(0, pair.view0), summarise_view(1, pair.view1)],
+                           has_flow=pair.flow01 is not None,
+                           has_dense_flow=pair.flowdense01 is not None)
+    seq = read_sequence(path)
+    return PathSummary(path, "sequence", [summarise_view(k, v) for k, v in zip(seq.view_ids, seq.views)],
+                       has_mesh=seq.mesh_path is not None)
+
+
+def _describe_dataset(path: Path) -> PathSummary:
+    manifest = read_manifest(path) if (path / "dataset.json").is_file() else {}
+    counts = {split: len(list_scenes(path, split)) for split in SPLITS}
+    summary = PathSummary(path, "dataset", scene_counts=counts, manifest=manifest)
+    first = next((list_scenes(path, s)[0] for s in SPLITS if counts[s]), None)
+    if first is not None:
+        pair = read_pair(first)
+        summary.views = [summarise_view(0, pair.view0), summarise_view(1, pair.view1)]
+        summary.has_flow = pair.flow01 is not None
+        summary.has_dense_flow = pair.flowdense01 is not None
+    return summary
+
+
+def depth_span(summary: PathSummary) -> tuple[float, float]:
+    return (float(np.min([v.depth_min for v in summary.views])),
+            float(np.max([v.depth_max for v in summary.views])))

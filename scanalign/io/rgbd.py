@@ -1,0 +1,118 @@
+"""Import of ordinary RGB-D recordings (Open3D / Redwood style folders).
+
+Layout: `color/` (8-bit colour or gray images), `depth/` (16-bit z-depth in millimetres
+by default), a PinholeCameraIntrinsic JSON (`intrinsic.json` or `camera_intrinsic.json`)
+and an optional Redwood `.log` trajectory of camera-to-world poses (ground truth).
+Frames are paired by sorted file name.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from scanalign.errors import InputError
+from scanalign.geometry.camera import normal_map, range_from_zdepth, vertex_map
+from scanalign.geometry.transforms import invert
+from scanalign.io.png import read_png
+from scanalign.scan import View
+
+_IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
+_INTRINSIC_NAMES = ("intrinsic.json", "camera_intrinsic.json")
+
+
+def is_rgbd_recording(folder: Path) -> bool:
+    folder = Path(folder)
+    return (folder / "color").is_dir() and (folder / "depth").is_dir()
+
+
+def read_intrinsic(path: Path) -> tuple[np.ndarray, int, int]:
+    """Open3D PinholeCameraIntrinsic JSON -> (K (3, 3), width, height).
+
+    Its `intrinsic_matrix` is the 3x3 matrix in column-major order.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+        K = np.asarray(data["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
+        width, height = int(data["width"]), int(data["height"])
+    except FileNotFoundError:
+        raise InputError(f"{path}: file is missing") from None
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not valid JSON ({err})") from None
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{path}: expected 'width', 'height' and 9 'intrinsic_matrix' values")
+    if not np.all(np.isfinite(K)) or abs(np.linalg.det(K)) < 1e-12:
+        raise InputError(f"{path}: intrinsic matrix is singular or not finite")
+    return K, width, height
+
+
+def read_trajectory_log(path: Path) -> list[np.ndarray]:
+    """Redwood .log: per frame a line 'i j n' then 4 rows of a camera-to-world 4x4 matrix."""
+    lines = [line.split() for line in Path(path).read_text().splitlines() if line.strip()]
+    if len(lines) % 5:
+        raise InputError(f"{path}: expected blocks of 5 lines, got {len(lines)} lines")
+    poses = []
+    for start in range(0, len(lines), 5):
+        try:
+            T = np.array([[float(v) for v in row] for row in lines[start + 1 : start + 5]])
+        except ValueError:
+            raise InputError(f"{path}: non-numeric pose at line {start + 2}") from None
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise InputError(f"{path}: pose at line {start + 2} is not a 4x4 matrix")
+        poses.append(T)
+    return poses
+
+
+def _frames(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
+
+
+def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]:
+    """Convert a recording into views: range depth (metres), vertex and normal maps.
+
+    depth_scale: raw depth units per metre (1000 for millimetres).
+    """
+    folder = Path(folder)
+    intrinsic = next((folder / n for n in _INTRINSIC_NAMES if (folder / n).is_file()), None)
+    if intrinsic is None:
+        raise InputError(f"{folder}: no {' or '.join(_INTRINSIC_NAMES)} camera intrinsic file")
+    K, width, height = read_intrinsic(intrinsic)
+    colors, depths = _frames(folder / "color"), _frames(folder / "depth")
+    if not depths:
+        raise InputError(f"{folder / 'depth'}: holds no depth images")
+    if len(colors) != len(depths):
+        raise InputError(f"{folder}: {len(colors)} colour images but {len(depths)} depth images")
+    logs = sorted(folder.glob("*.log"))
+    poses = read_trajectory_log(logs[0]) if logs else None
+    if poses is not None and len(poses) != len(depths):
+        raise InputError(f"{logs[0]}: {len(poses)} poses for {len(depths)} frames")
+    views = []
+    for i, (color_path, depth_path) in enumerate(zip(colors, depths)):
+        views.append(_read_frame(color_path, depth_path, K, (width, height), depth_scale,
+                                 None if poses is None else poses[i]))
+    return views
+
+
+def _read_frame(color_path, depth_path, K, size, depth_scale, T_world_from_cam) -> View:
+    raw = read_png(depth_path, np.uint16, 1)
+    if (raw.shape[1], raw.shape[0]) != size:
+        raise InputError(f"{depth_path}: size {raw.shape[1]}x{raw.shape[0]} differs from the "
+                         f"intrinsic's {size[0]}x{size[1]}")
+    if not (raw > 0).any():
+        raise InputError(f"{depth_path}: depth has no valid pixel (all zero)")
+    color = cv2.imread(str(color_path), cv2.IMREAD_GRAYSCALE)
+    if color is None:
+        raise InputError(f"{color_path}: not a readable image")
+    if color.shape != raw.shape:
+        raise InputError(f"{color_path}: size differs from {depth_path.name}")
+    depth = range_from_zdepth(raw.astype(np.float32) / depth_scale, K)
+    mask = raw > 0
+    normals = normal_map(vertex_map(depth, K), mask)
+    R = t = None
+    if T_world_from_cam is not None:
+        T_cam_from_world = invert(T_world_from_cam)
+        R, t = T_cam_from_world[:3, :3], T_cam_from_world[:3, 3]
+    return View(image=color, depth=depth, normals=normals, K=K, R=R, t=t)

@@ -1,0 +1,54 @@
+"""Sequences on disk (FORMAT.md): a folder of views 0..N-1, optional object.ply."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from scanalign.errors import InputError
+from scanalign.io.views import list_view_ids, read_view, write_view
+from scanalign.scan import View
+
+
+@dataclass
+class Sequence:
+    """Views in numeric order; `view_ids` are their numbers in the folder."""
+
+    views: list[View]
+    view_ids: list[int]
+    folder: Path | None = None
+    mesh_path: Path | None = None
+
+    @property
+    def has_ground_truth(self) -> bool:
+        return all(view.has_pose for view in self.views)
+
+
+def is_view_folder(folder: Path) -> bool:
+    return Path(folder).is_dir() and bool(list_view_ids(folder))
+
+
+def read_sequence(folder: Path) -> Sequence:
+    """Read every view of a sequence folder; all views must share one size."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a folder")
+    ids = list_view_ids(folder)
+    if not ids:
+        raise InputError(f"{folder}: holds no views (expected image<k>.png, depth<k>.png, ...)")
+    views = [read_view(folder, k) for k in ids]
+    size = views[0].shape
+    for k, view in zip(ids, views):
+        if view.shape != size:
+            raise InputError(
+                f"{folder / f'depth{k}.png'}: size {view.shape[1]}x{view.shape[0]} differs from "
+                f"view {ids[0]}'s {size[1]}x{size[0]}"
+            )
+    mesh = folder / "object.ply"
+    return Sequence(views, ids, folder, mesh if mesh.is_file() else None)
+
+
+def write_sequence(folder: Path, views: list[View]) -> None:
+    """Write views 0..N-1 into an existing folder."""
+    for k, view in enumerate(views):
+        write_view(Path(folder), k, view)

@@ -1,0 +1,110 @@
+"""`scanalign info` and the bad inputs every loader refuses (exit 2, one line, no traceback)."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from scanalign.cli.main import app
+from scanalign.io.views import write_view
+from tests.conftest import sphere_view
+
+runner = CliRunner()
+
+
+def _sequence(folder, n=3):
+    folder.mkdir(exist_ok=True)
+    for k in range(n):
+        write_view(folder, k, sphere_view(seed=k))
+    return folder
+
+
+def _info(path):
+    return runner.invoke(app, ["info", str(path)])
+
+
+def test_info_summarises_a_sequence(tmp_path):
+    result = _info(_sequence(tmp_path / "seq"))
+    assert result.exit_code == 0, result.output
+    assert "sequence" in result.output and "views: 3" in result.output
+    assert "64x48" in result.output and "ground-truth poses: yes" in result.output
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.startswith("scanalign ")
+
+
+def _edit_json(path, **changes):
+    meta = json.loads(path.read_text())
+    meta.update(changes)
+    path.write_text(json.dumps(meta))
+
+
+def _drop_key(path, key):
+    meta = json.loads(path.read_text())
+    del meta[key]
+    path.write_text(json.dumps(meta))
+
+
+def _bad_cases():
+    return {
+        "missing data json": (lambda f: (f / "data1.json").unlink(), "data1.json: file is missing"),
+        "view without depth": (lambda f: (f / "depth1.png").unlink(), "depth1.png: file is missing"),
+        "8-bit depth": (lambda f: cv2.imwrite(str(f / "depth1.png"), np.ones((48, 64), np.uint8)),
+                        "depth1.png: expected a 16-bit PNG"),
+        "3-channel depth": (lambda f: cv2.imwrite(str(f / "depth1.png"),
+                                                  np.ones((48, 64, 3), np.uint16)),
+                            "depth1.png: expected 1 channel"),
+        "gray normals": (lambda f: cv2.imwrite(str(f / "normal1.png"), np.ones((48, 64), np.uint8)),
+                         "normal1.png: expected 3 channel"),
+        "image of other size": (lambda f: cv2.imwrite(str(f / "image1.png"),
+                                                      np.ones((20, 30), np.uint8)),
+                                "image1.png: size 30x20 differs"),
+        "json does not parse": (lambda f: (f / "data1.json").write_text("{not json"),
+                                "data1.json: not valid JSON"),
+        "json lacks K": (lambda f: _drop_key(f / "data1.json", "K"), "data1.json: missing key 'K'"),
+        "json lacks minDepth": (lambda f: _drop_key(f / "data1.json", "minDepth"),
+                                "missing key 'minDepth'"),
+        "json lacks maxDepth": (lambda f: _drop_key(f / "data1.json", "maxDepth"),
+                                "missing key 'maxDepth'"),
+        "singular K": (lambda f: _edit_json(f / "data1.json", K=[[1, 0, 0], [0, 0, 0], [0, 0, 1]]),
+                       "data1.json: K is singular"),
+        "min >= max depth": (lambda f: _edit_json(f / "data1.json", minDepth=5.0, maxDepth=5.0),
+                             "minDepth (5.0) must be below maxDepth"),
+        "all-zero depth": (lambda f: cv2.imwrite(str(f / "depth1.png"), np.zeros((48, 64), np.uint16)),
+                           "depth1.png: depth has no valid pixel"),
+        "NaN in json": (lambda f: (f / "data1.json").write_text(
+            (f / "data1.json").read_text().replace('"minDepth": ', '"minDepth": NaN, "x": ')),
+            "'minDepth' must be a finite number"),
+        "infinite K": (lambda f: _edit_json(f / "data1.json", K=[[1e400, 0, 0], [0, 1, 0], [0, 0, 1]]),
+                       "'K' holds NaN or infinite values"),
+        "views of different sizes": (lambda f: write_view(f, 2, sphere_view(width=32, height=24)),
+                                     "depth2.png: size 32x24 differs from view 0's 64x48"),
+        "not a png": (lambda f: (f / "image1.png").write_bytes(b"junk"),
+                      "image1.png: not a readable PNG"),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_bad_cases()))
+def test_bad_input_gives_one_line_and_exit_2(tmp_path, case):
+    damage, message = _bad_cases()[case]
+    folder = _sequence(tmp_path / "seq")
+    damage(folder)
+    result = _info(folder)
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert str(folder) in result.output
+
+
+def test_folder_with_no_views(tmp_path):
+    result = _info(tmp_path)
+    assert result.exit_code == 2 and "holds no views" in result.output
+
+
+def test_missing_path():
+    result = _info("/no/such/folder")
+    assert result.exit_code == 2 and "does not exist" in result.output
