@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from scanalign import __version__
-from scanalign.cli import info
+from scanalign.cli import info, synth, train
 
 app = typer.Typer(
     name="scanalign",
@@ -31,3 +31,5 @@ def main(
 
 
 app.command("info")(info.info_command)
+app.command("synth")(synth.synth_command)
+app.command("train")(train.train_command)

@@ -23,17 +23,20 @@ class ValueNoise:
         base = np.floor(p)
         frac = p - base
         w = frac * frac * (3.0 - 2.0 * frac)  # smoothstep: C1 across lattice cells
-        i0 = base.astype(np.int64) % self.size
-        i1 = (i0 + 1) % self.size
-        out = np.zeros(len(p), np.float32)
-        for cx in (0, 1):
-            ix, wx = (i1[:, 0], w[:, 0]) if cx else (i0[:, 0], 1 - w[:, 0])
-            for cy in (0, 1):
-                iy, wy = (i1[:, 1], w[:, 1]) if cy else (i0[:, 1], 1 - w[:, 1])
-                for cz in (0, 1):
-                    iz, wz = (i1[:, 2], w[:, 2]) if cz else (i0[:, 2], 1 - w[:, 2])
-                    out += self.table[ix, iy, iz] * (wx * wy * wz)
-        return out
+        n = self.size
+        i0 = base.astype(np.int64) % n
+        i1 = (i0 + 1) % n
+        flat = self.table.ravel()
+        # flat indices of the 8 cell corners: ((x n) + y) n + z
+        x0, x1 = i0[:, 0] * (n * n), i1[:, 0] * (n * n)
+        y0, y1 = i0[:, 1] * n, i1[:, 1] * n
+        z0, z1 = i0[:, 2], i1[:, 2]
+        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+        c00 = flat[x0 + y0 + z0] * (1 - wz) + flat[x0 + y0 + z1] * wz
+        c01 = flat[x0 + y1 + z0] * (1 - wz) + flat[x0 + y1 + z1] * wz
+        c10 = flat[x1 + y0 + z0] * (1 - wz) + flat[x1 + y0 + z1] * wz
+        c11 = flat[x1 + y1 + z0] * (1 - wz) + flat[x1 + y1 + z1] * wz
+        return (c00 * (1 - wy) + c01 * wy) * (1 - wx) + (c10 * (1 - wy) + c11 * wy) * wx
 
     def fbm(self, points: np.ndarray, frequency: float, octaves: int = 4,
             gain: float = 0.5) -> np.ndarray:

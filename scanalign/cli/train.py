@@ -1,0 +1,74 @@
+"""`scanalign train`: render the training data if needed, then train Flow2PoseNet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from scanalign.cli.common import ProgressCallback, console, handle_errors, make_progress
+from scanalign.cli.synth import parse_size
+
+DEFAULT_DATA = Path("data/flow2pose")
+DEFAULT_RUN = Path("runs/flow2pose")
+# What `--render` makes when the dataset is missing (the shipped weights' data).
+RENDER_TRAIN_PAIRS = 12000
+RENDER_TEST_PAIRS = 400
+RENDER_ANGLES = (10.0, 100.0)
+
+
+@handle_errors
+def train_command(
+    data: Annotated[Path, typer.Option(help="Dataset folder with train/ (and test/ for validation).")]
+    = DEFAULT_DATA,
+    out: Annotated[Path, typer.Option(help="Run folder: checkpoints, weights, metrics.jsonl.")]
+    = DEFAULT_RUN,
+    render: Annotated[bool, typer.Option(help="Render the dataset first when it is missing.")] = True,
+    steps: Annotated[int, typer.Option(help="Optimizer steps.")] = 6000,
+    batch_size: Annotated[int, typer.Option(help="Pairs per step (per process).")] = 8,
+    size: Annotated[str, typer.Option(help="Network resolution WIDTHxHEIGHT.")] = "160x128",
+    lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine decay).")] = 3e-4,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and data order.")] = 0,
+    val_every: Annotated[int, typer.Option(help="Validate on test/ every N steps.")] = 500,
+    val_pairs: Annotated[int, typer.Option(help="Test pairs used for validation.")] = 160,
+    train_pairs: Annotated[int | None, typer.Option(help="Use only the first N training pairs.")]
+    = None,
+    checkpoint_minutes: Annotated[float, typer.Option(help="Minutes between checkpoints.")] = 5.0,
+    workers: Annotated[int, typer.Option(help="Data loading processes.")] = 1,
+    threads: Annotated[int, typer.Option(help="Torch threads (0: torch's default).")] = 0,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    resume: Annotated[bool, typer.Option(help="Continue the run in --out exactly.")] = False,
+) -> None:
+    """Train INV-Net and the pose heads (launch with torchrun for several processes)."""
+    from scanalign.errors import InputError
+    from scanalign.train.loop import TrainConfig, train
+
+    if steps <= 0 or batch_size <= 0:
+        raise InputError("--steps and --batch-size must be positive")
+    width, height = parse_size(size)
+    if not (data / "train").is_dir():
+        if not render:
+            raise InputError(f"{data / 'train'}: no training data (drop --no-render to render it)")
+        _render_default_dataset(data, width, height, seed)
+    cfg = TrainConfig(data=data, out=out, size=(width, height), batch_size=batch_size, steps=steps,
+                      lr=lr, seed=seed, val_every=val_every, val_pairs=val_pairs,
+                      train_pairs=train_pairs,
+                      checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
+                      resume=resume, device=device)
+    with make_progress() as progress:
+        run = train(cfg, ProgressCallback(progress))
+    console.print(f"trained {steps} steps; weights in {run / 'best.safetensors'} and "
+                  f"{run / 'last.safetensors'}, metrics in {run / 'metrics.jsonl'}")
+
+
+def _render_default_dataset(data: Path, width: int, height: int, seed: int) -> None:
+    from scanalign.synth.dataset import render_dataset
+    from scanalign.synth.sampling import PairOptions
+
+    options = PairOptions(width=width, height=height, min_angle=RENDER_ANGLES[0],
+                          max_angle=RENDER_ANGLES[1], light="mixed")
+    with make_progress() as progress:
+        for split, count in (("train", RENDER_TRAIN_PAIRS), ("test", RENDER_TEST_PAIRS)):
+            render_dataset(data, split, count, options, seed, workers=2, resume=True,
+                           progress=ProgressCallback(progress))

@@ -1,0 +1,66 @@
+"""Ray casting against one mesh with Open3D's RaycastingScene (Embree, CPU)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from scanalign.synth.shapes import vertex_normals
+
+
+@dataclass
+class Hits:
+    """t: (N,) float32 distance along unit rays, inf on a miss; normals: (N, 3) float32
+    interpolated unit vertex normals (not yet oriented), 0 on a miss; face_normals:
+    (N, 3) float32 geometric normals of the hit triangles, which tell front from back."""
+
+    t: np.ndarray
+    normals: np.ndarray
+    face_normals: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return np.isfinite(self.t)
+
+
+class MeshCaster:
+    """A mesh in its own frame, ready for primary, shadow and visibility rays.
+
+    vertices: (V, 3) metres; faces: (F, 3). nthreads: Embree threads (0 = all cores).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, nthreads: int = 0):
+        self.nthreads = nthreads
+        self.faces = np.asarray(faces, np.int64)
+        self.vertex_normals = vertex_normals(vertices, faces).astype(np.float32)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
+                                 o3d.core.Tensor(np.asarray(faces, np.uint32)))
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> Hits:
+        """First hits of rays (N, 3) origins and unit directions."""
+        rays = np.concatenate([np.broadcast_to(origins, dirs.shape), dirs], 1).astype(np.float32)
+        result = self.scene.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        t = result["t_hit"].numpy()
+        hit = np.isfinite(t)
+        normals = np.zeros(dirs.shape, np.float32)
+        ids = result["primitive_ids"].numpy()[hit].astype(np.int64)
+        uv = result["primitive_uvs"].numpy()[hit]
+        corners = self.vertex_normals[self.faces[ids]]  # (n, 3 corners, 3)
+        # Embree's barycentrics: p = (1 - u - v) a + u b + v c
+        n = (corners[:, 0] * (1 - uv[:, :1] - uv[:, 1:]) + corners[:, 1] * uv[:, :1]
+             + corners[:, 2] * uv[:, 1:])
+        normals[hit] = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        return Hits(t=t, normals=normals, face_normals=result["primitive_normals"].numpy())
+
+    def blocked(self, origins: np.ndarray, targets: np.ndarray, near: float = 0.0,
+                far: float = 1.0) -> np.ndarray:
+        """(N,) bool: the segment origin + s (target - origin), s in (near, far), hits
+        the mesh. origins: (3,) or (N, 3); targets: (N, 3)."""
+        origins = np.broadcast_to(origins, targets.shape)
+        rays = np.concatenate([origins, targets - origins], 1).astype(np.float32)
+        result = self.scene.test_occlusions(o3d.core.Tensor(rays), tnear=near, tfar=far,
+                                            nthreads=self.nthreads)
+        return result.numpy().astype(bool)

@@ -1,0 +1,48 @@
+"""`scanalign synth` on the command line: success and exit code 2 for bad input."""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from scanalign.cli.main import app
+
+runner = CliRunner()
+
+
+def test_renders_a_small_split(tmp_path):
+    result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--split", "test", "--count",
+                                 "2", "--size", "48x40", "--workers", "1", "--light",
+                                 "inconsistent", "--max-angle", "100"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "ds/test").iterdir()) == ["00000", "00001"]
+    assert (tmp_path / "ds/dataset.json").is_file()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--light", "sideways"], "light mode"),
+    (["--size", "160by128"], "size"),
+    (["--size", "4x4"], "size"),
+    (["--count", "0"], "count"),
+    (["--shard", "3/2"], "shard"),
+    (["--min-angle", "50", "--max-angle", "20"], "angle"),
+    (["--split", "val"], "split"),
+    (["--dropout", "1.5"], "dropout"),
+])
+def test_bad_options_exit_2(tmp_path, args, message):
+    result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", *args])
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+    assert not (tmp_path / "ds").exists()  # nothing half-written
+
+
+def test_foreign_folder_and_bad_meshes_exit_2(tmp_path):
+    (tmp_path / "other.txt").write_text("x")
+    result = runner.invoke(app, ["synth", str(tmp_path), "--count", "1"])
+    assert result.exit_code == 2 and "dataset.json" in result.output
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    (meshes / "bad.stl").write_bytes(b"\x00\x01")
+    result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", "--meshes",
+                                 str(meshes)])
+    assert result.exit_code == 2 and "bad.stl" in result.output
