@@ -1,0 +1,1 @@
+"""Evaluation: metrics, the compared methods, reports."""

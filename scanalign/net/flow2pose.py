@@ -1,0 +1,94 @@
+"""Flow2PoseNet: INV-Net flow, warped maps, learned pose heads and the Procrustes pose."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+
+from scanalign.geometry.torch_ops import warp
+from scanalign.net.config import InvNetConfig, PoseNetConfig
+from scanalign.net.invnet import InvNet, InvNetOutput
+from scanalign.net.pose import Pose, PoseHeads
+from scanalign.net.procrustes import forward_backward_weights, pose_from_maps
+
+
+@dataclass
+class Flow2PoseOutput:
+    """Everything one forward predicts; every pose is T_1_from_0 (V1 = R V0 + t).
+
+    flow: (B, 2, H, W) F01 in pixels; flows/strides: the multiscale flows (coarse to
+    fine, padded size, pixels of their level) for the loss; flow_10: (B, 2, H, W) or
+    None (only with `backward_flow`); valid: (B, 1, H, W) pixels valid in view 0 and in
+    the warped view 1; poses in the normalised unit-cube space.
+    """
+
+    flow: torch.Tensor
+    flows: list[torch.Tensor]
+    strides: tuple[int, ...]
+    flow_10: torch.Tensor | None
+    valid: torch.Tensor
+    one_step: Pose
+    two_step: Pose
+    three_step: Pose
+    procrustes: Pose
+
+
+class Flow2PoseNet(nn.Module):
+    """INV-Net + 1/2/3 Step pose heads + robust weighted Procrustes on the same flow."""
+
+    def __init__(self, flow_config: InvNetConfig | None = None,
+                 pose_config: PoseNetConfig | None = None):
+        super().__init__()
+        self.flow_net = InvNet(flow_config)
+        self.pose_heads = PoseHeads(pose_config)
+
+    @property
+    def flow_config(self) -> InvNetConfig:
+        return self.flow_net.config
+
+    @property
+    def pose_config(self) -> PoseNetConfig:
+        return self.pose_heads.config
+
+    def forward(self, image0: torch.Tensor, image1: torch.Tensor, normals0: torch.Tensor,
+                normals1: torch.Tensor, vertices0: torch.Tensor, vertices1: torch.Tensor,
+                mask0: torch.Tensor, mask1: torch.Tensor, *, detach_flow: bool = False,
+                backward_flow: bool = False) -> Flow2PoseOutput:
+        """Inputs as `InvNet.forward` (vertices already in the unit cube).
+
+        detach_flow: the pose heads see the flow without its gradient (early training:
+        the pose losses then do not reach INV-Net). backward_flow: also predict F10 (one
+        batched pass with the views swapped) and weight the Procrustes correspondences
+        by forward-backward consistency.
+        """
+        flow_out, flow_10 = self._flows(image0, image1, normals0, normals1, vertices0,
+                                        vertices1, mask0, mask1, backward_flow)
+        flow = flow_out.flow.detach() if detach_flow else flow_out.flow
+        # Warped N1(x) = N1(x + F01) ~ R N0(x), warped V1(x) ~ R V0(x) + t.
+        warped_normals1, inside = warp(normals1, flow, mask1)
+        warped_vertices1, _ = warp(vertices1, flow, mask1)
+        valid = mask0 * inside
+        poses = self.pose_heads(normals0, warped_normals1, vertices0, warped_vertices1, valid)
+        weights = valid
+        if flow_10 is not None:
+            weights = valid * forward_backward_weights(flow, flow_10, self.pose_config.fb_sigma)
+        procrustes = pose_from_maps(vertices0, warped_vertices1, weights,
+                                    self.pose_config.procrustes_iterations)
+        return Flow2PoseOutput(flow_out.flow, flow_out.flows, flow_out.strides, flow_10, valid,
+                               poses.one_step, poses.two_step, poses.three_step, procrustes)
+
+    def _flows(self, image0, image1, normals0, normals1, vertices0, vertices1, mask0, mask1,
+               backward_flow: bool) -> tuple[InvNetOutput, torch.Tensor | None]:
+        """F01 (as InvNetOutput) and, with `backward_flow`, F10 from the same batched pass."""
+        if not backward_flow:
+            return self.flow_net(image0, image1, normals0, normals1, vertices0, vertices1,
+                                 mask0, mask1), None
+        views = ((image0, image1), (normals0, normals1), (vertices0, vertices1), (mask0, mask1))
+        # One pass on the batch [pair; swapped pair], in InvNet's argument order.
+        both = [torch.cat(side) for a, b in views for side in ((a, b), (b, a))]
+        out = self.flow_net(*both)
+        batch = image0.shape[0]
+        forward = InvNetOutput(out.flow[:batch], [f[:batch] for f in out.flows], out.strides)
+        return forward, out.flow[batch:]

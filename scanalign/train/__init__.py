@@ -1,0 +1,1 @@
+"""Training: dataset loading, the training loop, checkpoints, distributed set-up."""

@@ -1,0 +1,205 @@
+"""The training loop: seeded, resumable, distributed, with validation and checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+
+from scanalign.errors import InputError
+from scanalign.io.atomic import write_bytes, write_json
+from scanalign.net.config import InvNetConfig, PoseNetConfig
+from scanalign.net.flow2pose import Flow2PoseNet
+from scanalign.net.losses import LossWeights, flow2pose_loss
+from scanalign.net.weights import save_weights
+from scanalign.train.checkpoint import load_checkpoint, save_checkpoint
+from scanalign.train.data import PairDataset, network_inputs
+from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
+from scanalign.train.sampler import StepBatchSampler
+from scanalign.train.validate import loss_target, validate
+
+LOG_FILE = "metrics.jsonl"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: Path
+    out: Path
+    size: tuple[int, int] = (160, 128)
+    batch_size: int = 8
+    steps: int = 6000
+    lr: float = 3e-4
+    warmup_steps: int = 200
+    weight_decay: float = 1e-5
+    detach_fraction: float = 0.3
+    seed: int = 0
+    val_every: int = 500
+    val_pairs: int = 160
+    train_pairs: int | None = None
+    checkpoint_minutes: float = 5.0
+    log_every: int = 10
+    workers: int = 1
+    threads: int = 0
+    resume: bool = False
+    device: str = "auto"
+    flow: InvNetConfig = field(default_factory=InvNetConfig)
+    pose: PoseNetConfig = field(default_factory=PoseNetConfig)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["data"], d["out"] = str(self.data), str(self.out)
+        return d
+
+
+ProgressFn = Callable[[str, int, int, str], None]
+
+
+def learning_rate_factor(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up, then cosine decay to 5 % of the peak."""
+    if step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    progress = (step - cfg.warmup_steps) / max(cfg.steps - cfg.warmup_steps, 1)
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+class Trainer:
+    """Owns model, optimizer, data and logs of one run; `run()` trains to cfg.steps."""
+
+    def __init__(self, cfg: TrainConfig, progress: ProgressFn | None = None):
+        self.cfg, self.progress = cfg, progress or (lambda *a: None)
+        self.ctx: DistContext = setup(cfg.device)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.train_set = PairDataset(cfg.data, "train", cfg.size, limit=cfg.train_pairs,
+                                     swap_views=True)
+        self.val_set = _optional_val_set(cfg)
+        self.model = Flow2PoseNet(cfg.flow, cfg.pose).to(self.ctx.device)
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
+                                           weight_decay=cfg.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda s: learning_rate_factor(s, cfg))
+        self.step = 0
+        self.best_score = math.inf
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        if cfg.resume:
+            self._resume()
+        elif (cfg.out / LOG_FILE).exists():
+            raise InputError(f"{cfg.out}: holds a previous run; pass --resume or another --out")
+        self.net = self.model
+        if self.ctx.world_size > 1:
+            self.net = DistributedDataParallel(self.model)
+
+    def _resume(self) -> None:
+        state = load_checkpoint(self.cfg.out)
+        try:
+            self.model.load_state_dict(state["model"])
+        except RuntimeError as err:
+            raise InputError(f"{self.cfg.out}: checkpoint does not match the model ({err})") from None
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        self.step = int(state["step"])
+        self.best_score = float(state.get("best_score", math.inf))
+        self._truncate_log()
+
+    def _truncate_log(self) -> None:
+        """Drop log records of steps after the checkpoint: they are trained again."""
+        log = self.cfg.out / LOG_FILE
+        if not log.is_file() or not self.ctx.is_main:
+            return
+        kept = [line for line in log.read_text().splitlines()
+                if line.strip() and json.loads(line)["step"] <= self.step]
+        write_bytes(log, "".join(line + "\n" for line in kept).encode())
+
+    def _loader(self) -> DataLoader:
+        sampler = StepBatchSampler(len(self.train_set), self.cfg.batch_size * self.ctx.world_size,
+                                   self.cfg.seed, self.step, self.cfg.steps, self.ctx.rank,
+                                   self.ctx.world_size)
+        return DataLoader(self.train_set, batch_sampler=sampler, num_workers=self.cfg.workers,
+                          persistent_workers=False)
+
+    def run(self) -> None:
+        if self.ctx.is_main:
+            write_json(self.cfg.out / "config.json", self.cfg.to_json())
+        last_save = time.monotonic()
+        started = time.monotonic()
+        self.model.train()
+        for batch in self._loader():
+            terms = self._train_step(batch)
+            self.step += 1
+            if self.ctx.is_main and (self.step % self.cfg.log_every == 0 or self.step == 1):
+                self._log({"step": self.step, "lr": self.scheduler.get_last_lr()[0],
+                           "elapsed_s": round(time.monotonic() - started, 1), **terms})
+            self.progress("train", self.step, self.cfg.steps, f"loss {terms['total']:.3f}")
+            if self.val_set is not None and self.step % self.cfg.val_every == 0:
+                self._validate()
+            if time.monotonic() - last_save > 60 * self.cfg.checkpoint_minutes:
+                self._save()
+                last_save = time.monotonic()
+        if self.val_set is not None and self.step % self.cfg.val_every:
+            self._validate()
+        self._save()
+        teardown()
+
+    def _train_step(self, batch: dict) -> dict[str, float]:
+        device = self.ctx.device
+        detach = self.step < self.cfg.detach_fraction * self.cfg.steps
+        output = self.net(**network_inputs(batch, device), detach_flow=detach)
+        batch = {key: value.to(device) for key, value in batch.items()}
+        loss = flow2pose_loss(output, loss_target(batch), LossWeights())
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.total.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 10.0)
+        self.optimizer.step()
+        self.scheduler.step()
+        return {f.name: round(float(all_reduce_mean(getattr(loss, f.name).detach(), self.ctx)), 5)
+                for f in dataclasses.fields(loss)}
+
+    def _validate(self) -> None:
+        if not self.ctx.is_main:
+            return
+        metrics = validate(self.model, self.val_set, self.cfg.batch_size, self.ctx.device)
+        self.model.train()
+        self._log({"step": self.step, "validation": metrics})
+        score = metrics["ae_3step"]
+        if score < self.best_score:
+            self.best_score = score
+            save_weights(self.model, self.cfg.out / "best.safetensors",
+                         {**self._weights_info(), "validation": json.dumps(metrics)})
+
+    def _save(self) -> None:
+        if not self.ctx.is_main:
+            return
+        save_checkpoint(self.cfg.out, self.model, self.optimizer, self.scheduler, self.step,
+                        {"best_score": self.best_score})
+        save_weights(self.model, self.cfg.out / "last.safetensors", self._weights_info())
+
+    def _weights_info(self) -> dict[str, str]:
+        """Metadata every exported weights file carries: step and network resolution."""
+        width, height = self.cfg.size
+        return {"step": str(self.step), "size": f"{width}x{height}"}
+
+    def _log(self, record: dict) -> None:
+        with open(self.cfg.out / LOG_FILE, "a") as log:
+            log.write(json.dumps(record) + "\n")
+
+
+def _optional_val_set(cfg: TrainConfig) -> PairDataset | None:
+    if not (Path(cfg.data) / "test").is_dir():
+        return None
+    return PairDataset(cfg.data, "test", cfg.size, limit=cfg.val_pairs)
+
+
+def train(cfg: TrainConfig, progress: ProgressFn | None = None) -> Path:
+    """Train and return the run folder (last.pt, best/last.safetensors, metrics.jsonl)."""
+    Trainer(cfg, progress).run()
+    return cfg.out

@@ -1,0 +1,48 @@
+"""Validation on the test split (unseen objects): flow EPE and pose errors per method."""
+
+from __future__ import annotations
+
+import torch
+from torch.utils.data import DataLoader
+
+from scanalign.evaluate.metrics import (
+    alignment_error,
+    endpoint_error,
+    rotation_error_deg,
+    translation_error,
+)
+from scanalign.net.losses import LossTarget
+from scanalign.train.data import network_inputs
+
+POSE_METHODS = ("one_step", "two_step", "three_step", "procrustes")
+SHORT_NAMES = {"one_step": "1step", "two_step": "2step", "three_step": "3step",
+               "procrustes": "procrustes"}
+
+
+def loss_target(batch: dict[str, torch.Tensor]) -> LossTarget:
+    """The ground truth of a training batch (keys of `train.data.pair_to_sample`)."""
+    return LossTarget(flow=batch["flow01"], flow_mask=batch["valid01"],
+                      vertices0=batch["vertices0"], vertices1=batch["vertices1"],
+                      mask1=batch["mask1"], R=batch["R_gt"], t=batch["t_gt"])
+
+
+@torch.no_grad()
+def validate(model, dataset, batch_size: int, device: torch.device) -> dict[str, float]:
+    """Means over the dataset: epe, and ae_/rot_/trans_ for each pose method."""
+    model.eval()
+    sums: dict[str, float] = {}
+    count = 0
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        batch = {key: value.to(device) for key, value in batch.items()}
+        out = model(**network_inputs(batch, device))
+        per_sample = {"epe": endpoint_error(out.flow, batch["flow01"], batch["valid01"])}
+        for method in POSE_METHODS:
+            pose, name = getattr(out, method), SHORT_NAMES[method]
+            per_sample[f"ae_{name}"] = alignment_error(pose.R, pose.t, batch["R_gt"], batch["t_gt"],
+                                                       batch["vertices0"], batch["valid01"])
+            per_sample[f"rot_{name}"] = rotation_error_deg(pose.R, batch["R_gt"])
+            per_sample[f"trans_{name}"] = translation_error(pose.t, batch["t_gt"])
+        for key, values in per_sample.items():
+            sums[key] = sums.get(key, 0.0) + float(torch.nan_to_num(values, nan=0.0).sum())
+        count += batch["image0"].shape[0]
+    return {key: round(value / max(count, 1), 5) for key, value in sums.items()}

@@ -1,0 +1,106 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from typer.testing import CliRunner
+
+from scanalign.cli.main import app
+from scanalign.errors import InputError
+from scanalign.net.weights import load_weights
+from scanalign.train.loop import train
+from scanalign.train.sampler import batch_indices
+from tests.train.conftest import tiny_config
+
+
+def _losses(run):
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    return {r["step"]: r["total"] for r in records if "total" in r}
+
+
+def test_a_few_steps_reduce_the_loss(tiny_dataset, tmp_path):
+    # One scene and its swapped twin make every batch the same two samples: overfitting
+    # them must lower the loss.
+    run = train(tiny_config(tiny_dataset, tmp_path / "run", steps=30, batch_size=2, lr=2e-3,
+                            warmup_steps=1, train_pairs=1))
+    losses = _losses(run)
+    first = sum(losses[s] for s in range(1, 4)) / 3
+    last = sum(losses[s] for s in range(28, 31)) / 3
+    assert last < 0.7 * first, (first, last)
+    model = load_weights(run / "last.safetensors")
+    assert sum(p.numel() for p in model.parameters()) > 0
+
+
+class _Killed(Exception):
+    pass
+
+
+def _kill_at(step):
+    def progress(stage, done, total, status):
+        if done == step:
+            raise _Killed()
+    return progress
+
+
+def test_killed_run_resumes_exactly(tiny_dataset, tmp_path):
+    straight = train(tiny_config(tiny_dataset, tmp_path / "straight", steps=8))
+    cfg = tiny_config(tiny_dataset, tmp_path / "killed", steps=8)
+    with pytest.raises(_Killed):
+        train(cfg, progress=_kill_at(5))
+    # The checkpoint of step 4 survives the kill; step 5 is trained again.
+    assert torch.load(cfg.out / "last.pt", weights_only=True)["step"] == 4
+    resumed = train(tiny_config(tiny_dataset, tmp_path / "killed", steps=8, resume=True))
+    assert sorted(_losses(resumed)) == list(range(1, 9))
+    assert _losses(resumed) == _losses(straight)
+    a, b = load_file(straight / "last.safetensors"), load_file(resumed / "last.safetensors")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_second_run_into_the_same_folder_is_refused(tiny_dataset, tmp_path):
+    train(tiny_config(tiny_dataset, tmp_path / "run", steps=1))
+    with pytest.raises(InputError, match="previous run"):
+        train(tiny_config(tiny_dataset, tmp_path / "run", steps=1))
+
+
+def test_batches_depend_only_on_the_step():
+    assert batch_indices(7, 10, 4, seed=3) == batch_indices(7, 10, 4, seed=3)
+    epoch = [i for s in range(5) for i in batch_indices(s, 10, 2, seed=3)]
+    assert sorted(epoch) == list(range(10))
+    ranks = batch_indices(2, 10, 4, 3, 0, 2) + batch_indices(2, 10, 4, 3, 1, 2)
+    assert sorted(ranks) == sorted(batch_indices(2, 10, 4, 3))
+
+
+def test_train_cli_refuses_an_empty_dataset(tmp_path):
+    (tmp_path / "train").mkdir()
+    result = CliRunner().invoke(app, ["train", "--data", str(tmp_path), "--out",
+                                      str(tmp_path / "run"), "--no-render"])
+    assert result.exit_code == 2
+    assert "holds no pair scenes" in result.output and str(tmp_path / "train") in result.output
+
+
+def test_train_cli_refuses_a_malformed_scene(tiny_dataset, tmp_path):
+    import shutil
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    (data / "train" / "00000" / "depth0.png").write_bytes(b"broken")
+    result = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(tmp_path / "run"),
+                                      "--steps", "2", "--batch-size", "4", "--size", "64x48",
+                                      "--workers", "0"])
+    assert result.exit_code == 2
+    assert "00000" in result.output and "depth0.png" in result.output
+
+
+def test_two_process_gloo_training_runs(tiny_dataset, tmp_path):
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+           "-m", "scanalign", "train", "--data", str(tiny_dataset), "--out", str(run),
+           "--steps", "2", "--batch-size", "2", "--size", "64x48", "--workers", "0",
+           "--threads", "1", "--val-every", "1000"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert sorted(_losses(run)) == [1, 2]
+    assert (run / "last.safetensors").is_file()
