@@ -1,0 +1,82 @@
+"""Alignment outputs on disk: binary PLY clouds and meshes, the poses report (JSON) and the
+Open3D pose graph (JSON). Every file is written to a temporary name in its folder and
+renamed, so a failed write leaves nothing behind.
+
+Poses JSON: {"convention": ..., "world": ..., "views": [{"view": k,
+"T_world_from_view": 4x4 rows or null}], "pairs": [one object per pair report]}, where
+T_world_from_view maps view-k camera points to world points (X_world = T X_cam_k).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import open3d as o3d
+
+from scanalign.errors import InputError
+from scanalign.io.atomic import atomic_path, write_json
+
+if TYPE_CHECKING:
+    from scanalign.pipeline import PairReport
+
+CONVENTION = "T_world_from_view maps view camera points to world points: X_world = T X_cam"
+
+
+def write_point_cloud(path: Path, cloud: o3d.geometry.PointCloud) -> None:
+    """A binary little-endian PLY with positions, normals and colours if present."""
+    with atomic_path(Path(path)) as tmp:
+        if not o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False, compressed=False):
+            raise OSError(f"{path}: Open3D could not write the point cloud")
+
+
+def write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
+    """A binary PLY triangle mesh."""
+    with atomic_path(Path(path)) as tmp:
+        if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False):
+            raise OSError(f"{path}: Open3D could not write the mesh")
+
+
+def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGraph) -> None:
+    """The Open3D pose graph JSON (nodes: T_world_from_view; edges: T_target_from_source)."""
+    with atomic_path(Path(path)) as tmp:
+        o3d.io.write_pose_graph(str(tmp), pose_graph)  # returns None, success or not
+        if tmp.stat().st_size == 0:
+            raise OSError(f"{path}: Open3D could not write the pose graph")
+
+
+def write_poses(path: Path, n_views: int, T_world_from_view: Mapping[int, np.ndarray],
+                pairs: Sequence[PairReport], world: str) -> None:
+    """The poses report; views without a pose (not aligned) get null."""
+    views = [{"view": k, "T_world_from_view": _jsonable(T_world_from_view.get(k))}
+             for k in range(n_views)]
+    write_json(Path(path), {"convention": CONVENTION, "world": world, "views": views,
+                            "pairs": [_jsonable(pair) for pair in pairs]})
+
+
+def read_poses(path: Path) -> dict[int, np.ndarray]:
+    """The T_world_from_view (4, 4) of every aligned view of a poses report."""
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text())
+        return {entry["view"]: np.array(entry["T_world_from_view"], dtype=np.float64)
+                for entry in report["views"] if entry["T_world_from_view"] is not None}
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"{path}: not a readable poses report ({err})") from None
+
+
+def _jsonable(value):
+    """Dataclasses, arrays, tuples and numpy scalars -> JSON-ready values."""
+    if dataclasses.is_dataclass(value):
+        return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

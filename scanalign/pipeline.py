@@ -1,0 +1,411 @@
+"""`align` as stages: prepare -> pairwise -> loop closure -> pose graph -> fusion -> write.
+
+`align_sequence` is the one entry point: views in, an AlignResult out (world poses, the
+report of every registered pair, the fused cloud, stage times, warnings);
+`write_outputs` writes what the user asked for, each file atomically. Progress goes
+through a callback `progress(stage, done, total, status)`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import open3d as o3d
+
+from scanalign.errors import InputError, RegistrationError
+from scanalign.fuse import FusedCloud, FuseOptions, MeshOptions, fuse_views, poisson_mesh
+from scanalign.geometry.transforms import invert, make_transform, rotation_angle_deg
+from scanalign.graph import (
+    GraphOptions,
+    GraphResult,
+    PoseEdge,
+    chain_poses,
+    closes_loop,
+    optimise,
+)
+from scanalign.io.png import write_png
+from scanalign.io.pointcloud import write_mesh, write_point_cloud, write_pose_graph, write_poses
+from scanalign.preview import preview_image
+from scanalign.register import (
+    PairResult,
+    PoseHypothesis,
+    RegisterOptions,
+    ScanCloud,
+    identity_hypothesis,
+    object_size,
+    register_pair,
+)
+from scanalign.scan import View
+
+PoseEstimator = Callable[[View, View], Sequence[PoseHypothesis]]
+Progress = Callable[[str, int, int, str], None]
+EdgeKind = Literal["odometry", "loop", "skip"]
+
+
+@dataclass(frozen=True)
+class AlignOptions:
+    """How to align a sequence.
+
+    loop: None = close the loop when the chained rotation comes round (about 360
+    degrees), True = always register last -> first, False = never; skip_edges: also
+    register k -> k+2; strict: raise RegistrationError unless every view is aligned;
+    min_valid_pixels: fewer valid depth pixels make a view unusable; gt_world: the world
+    is view 0's ground-truth frame when it has R, t (else its camera frame);
+    mesh: also build a Poisson mesh with these options.
+    """
+
+    register: RegisterOptions = field(default_factory=RegisterOptions)
+    graph: GraphOptions = field(default_factory=GraphOptions)
+    fuse: FuseOptions = field(default_factory=FuseOptions)
+    mesh: MeshOptions | None = None
+    loop: bool | None = None
+    skip_edges: bool = False
+    strict: bool = False
+    min_valid_pixels: int = 500
+    gt_world: bool = True
+
+
+@dataclass(frozen=True)
+class PairReport:
+    """One registered pair. T_target_from_source: (4, 4); inlier_rmse in scene units,
+    rmse_relative as a fraction of the object size; step_deg: rotation of the pose;
+    verdict: "ok" or the checks that failed; pruned: dropped by the pose graph."""
+
+    source: int
+    target: int
+    kind: EdgeKind
+    method: str
+    fitness: float
+    inlier_rmse: float
+    rmse_relative: float
+    step_deg: float
+    verdict: str
+    registered: bool
+    fallback_used: bool
+    pruned: bool
+    T_target_from_source: np.ndarray
+
+
+@dataclass(frozen=True)
+class StageTimes:
+    """Seconds spent in each stage (prepare: input checks and registration clouds)."""
+
+    prepare: float = 0.0
+    pairwise: float = 0.0
+    loop: float = 0.0
+    graph: float = 0.0
+    fuse: float = 0.0
+
+    @property
+    def total(self) -> float:
+        return self.prepare + self.pairwise + self.loop + self.graph + self.fuse
+
+
+@dataclass(frozen=True)
+class AlignResult:
+    """An aligned sequence.
+
+    T_world_from_view: view id -> (4, 4) for the aligned views (the largest consistently
+    aligned part); T_world_chained: the same before the pose-graph optimisation;
+    pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i];
+    loop_correction_deg: the largest rotation the optimisation applied to a view;
+    object_size: scene units; world: which frame the world is.
+    """
+
+    n_views: int
+    T_world_from_view: dict[int, np.ndarray]
+    T_world_chained: dict[int, np.ndarray]
+    pairs: tuple[PairReport, ...]
+    cloud: FusedCloud
+    mesh: o3d.geometry.TriangleMesh | None
+    pose_graph: o3d.pipelines.registration.PoseGraph
+    pose_graph_views: tuple[int, ...]
+    loop_closed: bool
+    loop_correction_deg: float
+    object_size: float
+    world: str
+    times: StageTimes
+    warnings: tuple[str, ...]
+
+    @property
+    def aligned_views(self) -> tuple[int, ...]:
+        return tuple(sorted(self.T_world_from_view))
+
+
+def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
+                   pose_estimator: PoseEstimator | None = None,
+                   progress: Progress | None = None) -> AlignResult:
+    """Align a turntable (or sweep) sequence of views into one fused cloud.
+
+    pose_estimator(view_k, view_k1) gives pose hypotheses T_k1_from_k (e.g. the
+    network's); without it ICP starts from the identity, and an estimator returning
+    no hypothesis makes every pair use FPFH + RANSAC (the classical pipeline).
+    Raises InputError for unusable input (before any heavy work) and RegistrationError
+    when nothing aligns, or with `strict` when not every view does.
+    """
+    options = options or AlignOptions()
+    progress = progress or _no_progress
+    clock = _Clock()
+    clouds = _prepare(views, options, progress)
+    t_prepare = clock.lap()
+    pairs = _odometry(views, clouds, options, pose_estimator, progress)
+    t_pairwise = clock.lap()
+    loop = _wants_loop(pairs, options)
+    pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
+    t_loop = clock.lap()
+    graph = _optimise(views, pairs, clouds[0].size, options, progress)
+    reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
+                    for key, result in pairs)
+    warnings = _check_aligned(len(views), reports, graph, options)
+    t_graph = clock.lap()
+    cloud, mesh = _fuse(views, graph.T_world_from_view, options, progress)
+    times = StageTimes(t_prepare, t_pairwise, t_loop, t_graph, clock.lap())
+    return AlignResult(
+        n_views=len(views), T_world_from_view=graph.T_world_from_view,
+        T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
+        pose_graph=graph.pose_graph, pose_graph_views=graph.views, loop_closed=loop,
+        loop_correction_deg=_correction(graph), object_size=clouds[0].size,
+        world=_world_name(views, graph.root, options), times=times, warnings=warnings)
+
+
+# A registered pair: ((source, target, kind), result).
+_Pair = tuple[tuple[int, int, EdgeKind], PairResult]
+
+
+def _no_progress(stage: str, done: int, total: int, status: str) -> None:
+    pass
+
+
+class _Clock:
+    """Seconds since the previous lap."""
+
+    def __init__(self):
+        self.last = time.perf_counter()
+
+    def lap(self) -> float:
+        now = time.perf_counter()
+        elapsed, self.last = now - self.last, now
+        return elapsed
+
+
+def check_views(views: Sequence[View], min_valid_pixels: int) -> None:
+    """InputError unless there are 2+ views, each with enough valid depth pixels."""
+    if len(views) < 2:
+        raise InputError(f"need at least 2 views to align, got {len(views)}")
+    for k, view in enumerate(views):
+        valid = int(view.mask.sum())
+        if valid < min_valid_pixels:
+            raise InputError(f"view {k}: only {valid} valid depth pixels, "
+                             f"at least {min_valid_pixels} are needed to register it")
+
+
+def _prepare(views: Sequence[View], options: AlignOptions, progress: Progress) -> list[ScanCloud]:
+    """Check the views, then one ScanCloud each, sharing the median per-view object size."""
+    check_views(views, options.min_valid_pixels)
+    size = float(np.median([object_size(v.points()) for v in views]))
+    clouds = []
+    for k, view in enumerate(views):
+        clouds.append(ScanCloud.from_view(view, size))
+        progress("prepare", k + 1, len(views), f"view {k}")
+    return clouds
+
+
+def _hypotheses(view0: View, view1: View, estimator: PoseEstimator | None,
+                chained: PoseHypothesis | None = None) -> list[PoseHypothesis]:
+    """The estimator's hypotheses (after the chained one if given); identity without both."""
+    given = list(estimator(view0, view1)) if estimator else []
+    if chained is not None:
+        return [chained, *given]
+    return given if estimator else [identity_hypothesis()]
+
+
+def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list[_Pair]:
+    """Register every consecutive pair (k, k + 1)."""
+    pairs = []
+    total = len(views) - 1
+    for k in range(total):
+        hypotheses = _hypotheses(views[k], views[k + 1], estimator)
+        result = register_pair(clouds[k], clouds[k + 1], hypotheses, options.register)
+        pairs.append(((k, k + 1, "odometry"), result))
+        progress("pairwise", k + 1, total, _status(k, k + 1, result))
+    return pairs
+
+
+def _status(source: int, target: int, result: PairResult) -> str:
+    state = "ok" if result.ok else "FAILED"
+    return f"{source}->{target} {result.method} fitness {result.best.icp.fitness:.2f} {state}"
+
+
+def _wants_loop(pairs: list[_Pair], options: AlignOptions) -> bool:
+    """Forced, refused, or detected from the chained odometry (registered pairs)."""
+    if len(pairs) < 2:
+        return False
+    if options.loop is not None:
+        return options.loop
+    return closes_loop([result.T_1_from_0 if result.ok else None for _, result in pairs])
+
+
+def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator,
+              progress) -> list[_Pair]:
+    """The skip edges (k -> k + 2) and the loop edge (last -> first) asked for, each
+    started from the chained odometry where it reaches both views."""
+    n = len(views)
+    wanted: list[tuple[int, int, EdgeKind]] = []
+    if options.skip_edges:
+        wanted += [(k, k + 2, "skip") for k in range(n - 2)]
+    if loop:
+        wanted.append((n - 1, 0, "loop"))
+    chained = chain_poses(_edges(pairs), 0, np.eye(4))
+    closures = []
+    for i, (s, t, kind) in enumerate(wanted):
+        start = None
+        if s in chained and t in chained:
+            start = PoseHypothesis("chain", invert(chained[t]) @ chained[s])
+        hypotheses = _hypotheses(views[s], views[t], estimator, start)
+        result = register_pair(clouds[s], clouds[t], hypotheses, options.register)
+        closures.append(((s, t, kind), result))
+        progress("loop closure", i + 1, len(wanted), _status(s, t, result))
+    return closures
+
+
+def _edges(pairs: list[_Pair]) -> list[PoseEdge]:
+    """Pose-graph edges of the pairs that passed their verdict; closures are uncertain."""
+    return [PoseEdge(s, t, result.T_1_from_0, result.best.icp.information, kind != "odometry")
+            for (s, t, kind), result in pairs if result.ok]
+
+
+def _optimise(views, pairs, size: float, options: AlignOptions, progress) -> GraphResult:
+    """The pose graph of the accepted edges, anchored at ground truth if asked and known."""
+    edges = _edges(pairs)
+    progress("pose graph", 0, 1, f"{len(edges)} edges")
+    anchors = {k: invert(make_transform(v.R, v.t)) for k, v in enumerate(views)
+               if options.gt_world and v.has_pose}
+    graph = optimise(range(len(views)), edges, size, options.graph, anchors)
+    progress("pose graph", 1, 1, f"{len(graph.pruned)} edges pruned")
+    return graph
+
+
+def _report(key: tuple[int, int, EdgeKind], result: PairResult, size: float,
+            pruned: bool) -> PairReport:
+    """The report of a pair from its best candidate."""
+    (source, target, kind), best = key, result.best
+    return PairReport(
+        source=source, target=target, kind=kind, method=result.method,
+        fitness=best.icp.fitness, inlier_rmse=best.icp.inlier_rmse,
+        rmse_relative=best.icp.inlier_rmse / size,
+        step_deg=rotation_angle_deg(result.T_1_from_0[:3, :3]), verdict=best.verdict.summary,
+        registered=result.ok, fallback_used=result.fallback_used, pruned=pruned,
+        T_target_from_source=result.T_1_from_0)
+
+
+def _check_aligned(n_views: int, reports, graph: GraphResult,
+                   options: AlignOptions) -> tuple[str, ...]:
+    """Warnings about failed pairs and left-out views; RegistrationError when nothing
+    aligns, or (strict) when a view is left out."""
+    warnings = [f"pair {r.source}->{r.target} ({r.kind}) not registered: {r.verdict}"
+                for r in reports if not r.registered]
+    warnings += [f"{r.kind} edge {r.source}->{r.target} pruned by the pose graph"
+                 for r in reports if r.pruned]
+    left_out = sorted(set(range(n_views)) - set(graph.T_world_from_view))
+    if len(graph.T_world_from_view) < 2:
+        raise RegistrationError("no pair of views could be registered; " + "; ".join(warnings))
+    if left_out:
+        message = (f"views {_ids(left_out)} could not be aligned; keeping the largest "
+                   f"consistently aligned part (views {_ids(sorted(graph.T_world_from_view))})")
+        if options.strict:
+            raise RegistrationError(message + "; " + "; ".join(warnings))
+        warnings.append(message)
+    return tuple(warnings)
+
+
+def _ids(ids: list[int]) -> str:
+    return ", ".join(map(str, ids))
+
+
+def _correction(graph: GraphResult) -> float:
+    """The largest rotation (degrees) the optimisation applied to a view's pose."""
+    return max(rotation_angle_deg(graph.T_world_chained[k][:3, :3].T @ T[:3, :3])
+               for k, T in graph.T_world_from_view.items())
+
+
+def _world_name(views: Sequence[View], root: int, options: AlignOptions) -> str:
+    if options.gt_world and views[root].has_pose:
+        return f"ground-truth frame of view {root}"
+    return f"camera frame of view {root}"
+
+
+def _fuse(views, poses: dict[int, np.ndarray], options: AlignOptions, progress):
+    """The fused cloud of the aligned views, and the Poisson mesh if asked."""
+    ids = sorted(poses)
+    progress("fuse", 0, 1, f"{len(ids)} views")
+    cloud = fuse_views([views[k] for k in ids], [poses[k] for k in ids], options.fuse, ids)
+    mesh = poisson_mesh(cloud, options.mesh) if options.mesh is not None else None
+    progress("fuse", 1, 1, f"{len(cloud.points)} points")
+    return cloud, mesh
+
+
+@dataclass(frozen=True)
+class AlignOutputs:
+    """Where `write_outputs` puts things; None = not wanted. The mesh needs
+    AlignOptions.mesh set."""
+
+    cloud: Path
+    mesh: Path | None = None
+    poses: Path | None = None
+    pose_graph: Path | None = None
+    preview: Path | None = None
+
+    def paths(self) -> list[Path]:
+        return [Path(p) for p in (self.cloud, self.mesh, self.poses, self.pose_graph,
+                                  self.preview) if p is not None]
+
+
+def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
+    """InputError (before any heavy work) for an output whose folder is missing or not
+    writable, that would overwrite an input file, or that is named twice."""
+    paths = outputs.paths()
+    resolved_inputs = {Path(p).resolve() for p in inputs}
+    for path in paths:
+        folder = path.resolve().parent
+        if not folder.is_dir():
+            raise InputError(f"{path}: folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{path}: folder {folder} is not writable")
+        if path.resolve() in resolved_inputs:
+            raise InputError(f"{path}: would overwrite an input file")
+        if path.is_dir():
+            raise InputError(f"{path}: is a folder")
+    if len({p.resolve() for p in paths}) < len(paths):
+        raise InputError("the same output path is given twice")
+
+
+def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutputs) -> None:
+    """Write the cloud and whatever else `outputs` names, each file atomically; the
+    preview is rendered before anything is written."""
+    if outputs.mesh is not None and result.mesh is None:
+        raise ValueError("a mesh output needs AlignOptions.mesh")
+    preview = render_preview(result, views) if outputs.preview is not None else None
+    write_point_cloud(outputs.cloud, result.cloud.to_open3d())
+    if outputs.mesh is not None:
+        write_mesh(outputs.mesh, result.mesh)
+    if outputs.poses is not None:
+        write_poses(outputs.poses, result.n_views, result.T_world_from_view, result.pairs,
+                    result.world)
+    if outputs.pose_graph is not None:
+        write_pose_graph(outputs.pose_graph, result.pose_graph)
+    if preview is not None:
+        write_png(outputs.preview, preview)
+
+
+def render_preview(result: AlignResult, views: Sequence[View]) -> np.ndarray:
+    """(H, W, 3) uint8: the aligned views, before (all at the root's pose, uncorrected)
+    and after alignment."""
+    root = min(result.T_world_from_view)
+    before = {k: result.T_world_from_view[root] for k in range(result.n_views)}
+    return preview_image(views, before, result.T_world_from_view)

@@ -1,0 +1,29 @@
+"""Pairwise registration: ICP refinement of pose hypotheses, FPFH + RANSAC fallback and the
+verdict of each pair. The only package that knows Open3D registration."""
+
+from scanalign.register.cloud import ScanCloud, object_size
+from scanalign.register.global_registration import fpfh_ransac
+from scanalign.register.icp import IcpResult, refine_icp
+from scanalign.register.options import (
+    GlobalOptions,
+    IcpOptions,
+    IcpStage,
+    RegisterOptions,
+    VerdictOptions,
+)
+from scanalign.register.pair import (
+    GLOBAL_METHOD,
+    Candidate,
+    PairResult,
+    PoseHypothesis,
+    identity_hypothesis,
+    register_pair,
+)
+from scanalign.register.verdict import Verdict, judge, visibility_violation
+
+__all__ = [
+    "GLOBAL_METHOD", "Candidate", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
+    "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud", "Verdict",
+    "VerdictOptions", "fpfh_ransac", "identity_hypothesis", "judge", "object_size",
+    "refine_icp", "register_pair", "visibility_violation",
+]

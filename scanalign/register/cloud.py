@@ -1,0 +1,106 @@
+"""A view's points as Open3D clouds for registration: camera frame, view normals, voxel levels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from scanalign.scan import View
+
+SAMPLE_POINTS = 20_000
+
+
+def object_size(points: np.ndarray) -> float:
+    """Bounding-box diagonal of (N, 3) points, robust to strays (1st-99th percentiles)."""
+    lo, hi = np.percentile(points, [1.0, 99.0], axis=0)
+    return float(np.linalg.norm(hi - lo))
+
+
+def grid_spacing(vertices: np.ndarray, mask: np.ndarray) -> float:
+    """Median distance between valid neighbouring pixels (rows and columns) of a vertex map.
+
+    vertices: (H, W, 3), mask: (H, W) bool. Depth jumps are rare enough not to move the
+    median. Returns scene units.
+    """
+    steps = []
+    for axis in (0, 1):
+        a = vertices.take(range(vertices.shape[axis] - 1), axis=axis)
+        b = vertices.take(range(1, vertices.shape[axis]), axis=axis)
+        both = mask.take(range(mask.shape[axis] - 1), axis=axis) & mask.take(
+            range(1, mask.shape[axis]), axis=axis)
+        steps.append(np.linalg.norm(a[both] - b[both], axis=-1))
+    return float(np.median(np.concatenate(steps)))
+
+
+def to_open3d(points: np.ndarray, normals: np.ndarray) -> o3d.geometry.PointCloud:
+    """(N, 3) points and unit normals -> an Open3D cloud (float64 copies)."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    cloud.normals = o3d.utility.Vector3dVector(normals.astype(np.float64))
+    return cloud
+
+
+@dataclass
+class ScanCloud:
+    """One view ready for registration.
+
+    full: the view's valid points with their normals (camera frame, scene units);
+    size: the object size used for every relative length (scene units);
+    spacing: median distance of neighbouring pixels' points (scene units);
+    sample: (M, 3) float64 at most SAMPLE_POINTS of the points, evenly strided, for the
+    verdict's visibility check, with depth: (H, W) the view's range map (0 = no data)
+    and K: (3, 3) its intrinsics.
+    Downsampled levels, FPFH features and dilated masks are computed on first use and
+    cached.
+    """
+
+    full: o3d.geometry.PointCloud
+    size: float
+    spacing: float
+    sample: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    _levels: dict[float, o3d.geometry.PointCloud] = field(default_factory=dict, repr=False)
+    _features: dict[float, tuple] = field(default_factory=dict, repr=False)
+    _silhouettes: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_view(cls, view: View, size: float | None = None) -> ScanCloud:
+        """Points and normals of the view's valid pixels; `size` defaults to the view's own."""
+        mask = view.mask & (np.linalg.norm(view.normals, axis=-1) > 0.5)
+        vertices = view.vertices()
+        points = vertices[mask]
+        size = size if size is not None else object_size(points)
+        sample = points[:: max(1, len(points) // SAMPLE_POINTS)].astype(np.float64)
+        return cls(to_open3d(points, view.normals[mask]), size, grid_spacing(vertices, mask),
+                   sample, view.depth, np.asarray(view.K, dtype=np.float64))
+
+    def at(self, voxel: float) -> o3d.geometry.PointCloud:
+        """The cloud downsampled to `voxel` (scene units); the full cloud if voxel <= spacing."""
+        if voxel <= self.spacing:
+            return self.full
+        if voxel not in self._levels:
+            level = self.full.voxel_down_sample(voxel)
+            level.normalize_normals()
+            self._levels[voxel] = level
+        return self._levels[voxel]
+
+    def features(self, voxel: float, radius: float, max_nn: int):
+        """(cloud, FPFH feature) at `voxel`, with features over `radius` (scene units)."""
+        if voxel not in self._features:
+            cloud = self.at(voxel)
+            fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+                cloud, o3d.geometry.KDTreeSearchParamHybrid(radius, max_nn))
+            self._features[voxel] = (cloud, fpfh)
+        return self._features[voxel]
+
+    def silhouette(self, radius_px: int) -> np.ndarray:
+        """(H, W) bool: the view's mask dilated by `radius_px` pixels."""
+        if radius_px not in self._silhouettes:
+            size = 2 * radius_px + 1
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+            dilated = cv2.dilate((self.depth > 0).astype(np.uint8), kernel) > 0
+            self._silhouettes[radius_px] = dilated
+        return self._silhouettes[radius_px]

@@ -1,0 +1,56 @@
+"""Coarse-to-fine point-to-plane ICP (Open3D legacy API, faster than the tensor one)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from scanalign.register.cloud import ScanCloud
+from scanalign.register.options import IcpOptions
+
+_reg = o3d.pipelines.registration
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    """A refined pose and how well it fits.
+
+    T_1_from_0: (4, 4) maps source (view 0) camera points to target (view 1) ones;
+    fitness: fraction of source points with a target point within `distance`;
+    inlier_rmse: RMS distance of those pairs (scene units);
+    distance: the final level's correspondence distance (scene units);
+    information: (6, 6) information matrix of the pose (Open3D's, for the pose graph).
+    """
+
+    T_1_from_0: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    distance: float
+    information: np.ndarray
+
+
+def level_distance(distance: float, size: float, spacing: float, options: IcpOptions) -> float:
+    """A level's correspondence distance in scene units: a fraction of the size, never
+    below `spacing_factor` point spacings."""
+    return max(distance * size, options.spacing_factor * spacing)
+
+
+def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
+               options: IcpOptions) -> IcpResult:
+    """Refine T_1_from_0 (source -> target) from `T_init` level by level."""
+    size = max(source.size, target.size)
+    spacing = max(source.spacing, target.spacing)
+    T = np.asarray(T_init, dtype=np.float64)
+    estimation = _reg.TransformationEstimationPointToPlane()
+    for stage in options.stages:
+        voxel = stage.voxel * size
+        distance = level_distance(stage.distance, size, spacing, options)
+        criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, stage.iterations)
+        result = _reg.registration_icp(source.at(voxel), target.at(voxel), distance, T,
+                                       estimation, criteria)
+        T = result.transformation
+    information = _reg.get_information_matrix_from_point_clouds(
+        source.at(voxel), target.at(voxel), distance, T)
+    return IcpResult(np.array(T), result.fitness, result.inlier_rmse, distance, information)

@@ -1,0 +1,114 @@
+"""Register one pair of views: refine each pose hypothesis, judge, fall back to FPFH + RANSAC."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from scanalign.register.cloud import ScanCloud, object_size
+from scanalign.register.global_registration import fpfh_ransac
+from scanalign.register.icp import IcpResult, refine_icp
+from scanalign.register.options import RegisterOptions
+from scanalign.register.verdict import Verdict, judge
+from scanalign.scan import View
+
+GLOBAL_METHOD = "fpfh"
+
+
+@dataclass(frozen=True)
+class PoseHypothesis:
+    """A start pose for ICP.
+
+    name: where it came from ("3step", "procrustes", "chain", "identity", ...);
+    T_1_from_0: (4, 4) maps view-0 camera points to view-1 camera points;
+    informative: False for a mere starting guess (identity), whose disagreement with
+    the refined pose says nothing.
+    """
+
+    name: str
+    T_1_from_0: np.ndarray
+    informative: bool = True
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One hypothesis after ICP: its start pose, the refinement and its verdict."""
+
+    name: str
+    T_init: np.ndarray
+    icp: IcpResult
+    verdict: Verdict
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """The registration of view 0 (source) to view 1 (target) of a pair.
+
+    candidates: every refined hypothesis, best first (passing verdicts before failing
+    ones, then by score); fallback_used: FPFH + RANSAC was run.
+    """
+
+    candidates: tuple[Candidate, ...]
+    fallback_used: bool
+
+    @property
+    def best(self) -> Candidate:
+        return self.candidates[0]
+
+    @property
+    def T_1_from_0(self) -> np.ndarray:
+        return self.best.icp.T_1_from_0
+
+    @property
+    def method(self) -> str:
+        return self.best.name
+
+    @property
+    def ok(self) -> bool:
+        return self.best.verdict.ok
+
+
+def identity_hypothesis() -> PoseHypothesis:
+    """The start used when nothing better is known (small steps only)."""
+    return PoseHypothesis("identity", np.eye(4), informative=False)
+
+
+def register_pair(view0: View | ScanCloud, view1: View | ScanCloud,
+                  hypotheses: Sequence[PoseHypothesis],
+                  options: RegisterOptions | None = None) -> PairResult:
+    """T_1_from_0 of two views: ICP from each hypothesis, ranked; FPFH + RANSAC when the
+    best fails its verdict (or no hypothesis is given), keeping the better candidate."""
+    options = options or RegisterOptions()
+    source, target = _prepare(view0, view1)
+    candidates = [_refine(h.name, h.T_1_from_0, h.informative, source, target, options)
+                  for h in hypotheses]
+    ranked = _rank(candidates)
+    fallback = not ranked or (not ranked[0].verdict.ok and options.fallback)
+    if fallback:
+        T_global = fpfh_ransac(source, target, options.global_)
+        ranked = _rank([*ranked, _refine(GLOBAL_METHOD, T_global, True, source, target, options)])
+    return PairResult(tuple(ranked), fallback)
+
+
+def _prepare(view0: View | ScanCloud, view1: View | ScanCloud) -> tuple[ScanCloud, ScanCloud]:
+    """ScanClouds for both, Views sharing one object size (the larger of the two)."""
+    if isinstance(view0, ScanCloud) and isinstance(view1, ScanCloud):
+        return view0, view1
+    views = [v for v in (view0, view1) if isinstance(v, View)]
+    size = max([object_size(v.points()) for v in views]
+               + [c.size for c in (view0, view1) if isinstance(c, ScanCloud)])
+    return tuple(v if isinstance(v, ScanCloud) else ScanCloud.from_view(v, size)
+                 for v in (view0, view1))
+
+
+def _refine(name: str, T_init: np.ndarray, informative: bool, source: ScanCloud,
+            target: ScanCloud, options: RegisterOptions) -> Candidate:
+    icp = refine_icp(source, target, T_init, options.icp)
+    verdict = judge(icp, T_init, informative, source, target, options.verdict)
+    return Candidate(name, np.asarray(T_init, dtype=np.float64), icp, verdict)
+
+
+def _rank(candidates: list[Candidate]) -> list[Candidate]:
+    return sorted(candidates, key=lambda c: (not c.verdict.ok, -c.verdict.score))

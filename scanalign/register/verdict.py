@@ -1,0 +1,106 @@
+"""Whether a refined pose is believed: fit, visibility consistency, agreement with its start."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scanalign.geometry.camera import project
+from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
+from scanalign.register.cloud import ScanCloud
+from scanalign.register.icp import IcpResult
+from scanalign.register.options import VerdictOptions
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The checks of one refined pose; `ok` when all pass.
+
+    rmse_ratio: inlier RMSE over the final ICP distance; violation: see
+    `visibility_violation`; correction_deg / correction_shift (fraction of the size):
+    how far ICP moved the start pose, None when the start was uninformative.
+    """
+
+    fitness: float
+    rmse_ratio: float
+    violation: float
+    correction_deg: float | None
+    correction_shift: float | None
+    failures: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+    @property
+    def summary(self) -> str:
+        return "ok" if self.ok else "; ".join(self.failures)
+
+    @property
+    def score(self) -> float:
+        """Ranks candidates: high fitness, low RMSE, few visibility violations (0..1)."""
+        return self.fitness * max(0.0, 1.0 - self.rmse_ratio) * (1.0 - self.violation)
+
+
+def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanCloud,
+          target: ScanCloud, options: VerdictOptions) -> Verdict:
+    """Check fitness, RMSE, visibility both ways and (if informative) the ICP correction."""
+    T = icp.T_1_from_0
+    rmse_ratio = icp.inlier_rmse / icp.distance if icp.fitness > 0 else 1.0
+    tolerance = 2.0 * icp.distance
+    violation = max(visibility_violation(source, target, T, tolerance),
+                    visibility_violation(target, source, invert(T), tolerance))
+    failures = []
+    if icp.fitness < options.min_fitness:
+        failures.append(f"fitness {icp.fitness:.2f} < {options.min_fitness:.2f}")
+    if rmse_ratio > options.max_rmse_ratio:
+        failures.append(f"rmse/distance {rmse_ratio:.2f} > {options.max_rmse_ratio:.2f}")
+    if violation > options.max_violation:
+        failures.append(f"visibility violation {violation:.2f} > {options.max_violation:.2f}")
+    angle = shift = None
+    if informative:
+        delta = T @ invert(T_init)
+        angle = rotation_angle_deg(delta[:3, :3])
+        shift = _centroid_shift(source, T, T_init) / max(source.size, target.size)
+        if angle > options.max_correction_deg or shift > options.max_correction_shift:
+            failures.append(f"ICP moved the start by {angle:.1f} deg, {shift:.1%} of size")
+    return Verdict(icp.fitness, rmse_ratio, violation, angle, shift, tuple(failures))
+
+
+def _centroid_shift(source: ScanCloud, T_a: np.ndarray, T_b: np.ndarray) -> float:
+    """Distance between the source centroid mapped by two poses (scene units)."""
+    centroid = source.sample.mean(axis=0)
+    return float(np.linalg.norm(apply(T_a, centroid) - apply(T_b, centroid)))
+
+
+def visibility_violation(source: ScanCloud, target: ScanCloud, T_target_from_source: np.ndarray,
+                         tolerance: float) -> float:
+    """Fraction of mapped source points that contradict what the target camera saw.
+
+    Every point of the object projects inside the object's silhouette, and none lies in
+    front of a surface the camera saw (it would have hidden that surface). A mapped
+    source point contradicts the target view when it lies more than `tolerance` (scene
+    units) in front of the target's surface along its ray, or projects outside the
+    target's silhouette (dilated by `tolerance` seen at the median range), where the
+    target saw nothing. Uses the source's sample; returns 0..1 over the points that
+    project inside the image.
+    """
+    points = apply(T_target_from_source, source.sample)
+    points = points[points[:, 2] > 1e-9]
+    height, width = target.depth.shape
+    uv = np.rint(project(points, target.K)).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    if not inside.any():
+        return 0.0
+    uv, ranges = uv[inside], np.linalg.norm(points[inside], axis=1)
+    depth = target.depth[uv[:, 1], uv[:, 0]]
+    silhouette = target.silhouette(_pixels(target, tolerance))[uv[:, 1], uv[:, 0]]
+    in_front = (depth > 0) & (ranges < depth - tolerance)
+    return float(np.mean(in_front | ~silhouette))
+
+
+def _pixels(cloud: ScanCloud, length: float) -> int:
+    """`length` (scene units) in pixels at the view's median range, at least 1."""
+    median_range = float(np.median(cloud.depth[cloud.depth > 0]))
+    return max(1, int(np.ceil(length * cloud.K[0, 0] / median_range)))

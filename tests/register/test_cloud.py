@@ -1,0 +1,47 @@
+"""ScanCloud: a view's points for registration, sizes relative to the object."""
+
+import numpy as np
+import pytest
+
+from scanalign.register.cloud import ScanCloud, object_size
+from tests.register.scenes import cached_turntable
+
+
+@pytest.fixture(scope="module")
+def view():
+    return cached_turntable(2, 30)[0]
+
+
+class TestObjectSize:
+    def test_box_diagonal(self):
+        rng = np.random.default_rng(0)
+        points = rng.uniform([0, 0, 0], [3, 4, 12], size=(20000, 3))
+        assert object_size(points) == pytest.approx(13.0, rel=0.03)
+
+    def test_ignores_a_few_strays(self):
+        rng = np.random.default_rng(1)
+        points = rng.uniform(-1, 1, size=(5000, 3))
+        strays = np.vstack([points, [[100.0, 100.0, 100.0]] * 10])
+        assert object_size(strays) == pytest.approx(object_size(points), rel=0.05)
+
+
+class TestScanCloud:
+    def test_points_and_normals_of_the_valid_pixels(self, view):
+        cloud = ScanCloud.from_view(view)
+        points = np.asarray(cloud.full.points)
+        normals = np.asarray(cloud.full.normals)
+        assert len(points) == view.mask.sum()
+        np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-4)
+        # Normals face the camera at the origin.
+        assert np.mean(np.sum(normals * points, axis=1) < 0) > 0.99
+        assert 0 < cloud.spacing < 0.05 * cloud.size
+
+    def test_given_size_is_kept(self, view):
+        assert ScanCloud.from_view(view, size=7.0).size == 7.0
+
+    def test_levels_are_cached_and_coarser(self, view):
+        cloud = ScanCloud.from_view(view)
+        coarse = cloud.at(0.05 * cloud.size)
+        assert cloud.at(0.05 * cloud.size) is coarse
+        assert len(coarse.points) < len(cloud.full.points) / 4
+        assert cloud.at(cloud.spacing / 2) is cloud.full

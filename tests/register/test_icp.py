@@ -1,0 +1,46 @@
+"""Coarse-to-fine point-to-plane ICP recovers a known pose from a nearby start."""
+
+import numpy as np
+import pytest
+
+from scanalign.register.cloud import ScanCloud
+from scanalign.register.icp import refine_icp
+from scanalign.register.options import IcpOptions
+from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed, pose_errors
+
+
+@pytest.fixture(scope="module")
+def pair():
+    view0, view1 = cached_turntable(2, 30)
+    source = ScanCloud.from_view(view0)
+    target = ScanCloud.from_view(view1, source.size)
+    return view0, view1, source, target
+
+
+class TestRefineIcp:
+    def test_recovers_the_pose_from_5_degrees_off(self, pair):
+        view0, view1, source, target = pair
+        T_gt = gt_T_1_from_0(view0, view1)
+        T_start = perturbed(T_gt, view0, 5.0, shift=0.02 * source.size)
+        assert pose_errors(T_start, T_gt)[0] == pytest.approx(5.0, abs=0.01)
+        result = refine_icp(source, target, T_start, IcpOptions())
+        angle, shift = pose_errors(result.T_1_from_0, T_gt)
+        assert angle < 0.3
+        assert shift < 0.003 * source.size
+        assert result.fitness > 0.8
+        assert result.inlier_rmse < 0.5 * result.distance
+
+    def test_information_is_symmetric_positive_definite(self, pair):
+        view0, view1, source, target = pair
+        result = refine_icp(source, target, gt_T_1_from_0(view0, view1), IcpOptions())
+        info = result.information
+        assert info.shape == (6, 6)
+        np.testing.assert_allclose(info, info.T)
+        assert np.linalg.eigvalsh(info).min() > 0
+        # Open3D's information holds the number of correspondences at (5, 5).
+        assert info[5, 5] == pytest.approx(result.fitness * len(source.full.points), rel=0.2)
+
+    def test_distance_never_below_the_point_spacing(self, pair):
+        _, _, source, target = pair
+        result = refine_icp(source, target, np.eye(4), IcpOptions())
+        assert result.distance >= 2.0 * max(source.spacing, target.spacing) - 1e-12

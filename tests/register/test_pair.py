@@ -1,0 +1,72 @@
+"""register_pair: hypotheses refined and ranked, FPFH + RANSAC when the best one fails."""
+
+import numpy as np
+import pytest
+
+from scanalign.register import (
+    GLOBAL_METHOD,
+    PoseHypothesis,
+    RegisterOptions,
+    ScanCloud,
+    identity_hypothesis,
+    register_pair,
+)
+from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed, pose_errors
+
+
+@pytest.fixture(scope="module")
+def views():
+    return cached_turntable(2, 50, start_deg=40)
+
+
+@pytest.fixture(scope="module")
+def T_gt(views):
+    return gt_T_1_from_0(*views)
+
+
+class TestRegisterPair:
+    def test_good_hypothesis_wins_without_fallback(self, views, T_gt):
+        near = PoseHypothesis("network", perturbed(T_gt, views[0], 3.0))
+        result = register_pair(*views, [near])
+        assert result.method == "network"
+        assert result.ok
+        assert not result.fallback_used
+        assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
+
+    def test_fallback_engages_when_the_hypothesis_is_wrong(self, views, T_gt):
+        wrong = PoseHypothesis("network", perturbed(T_gt, views[0], 90.0, axis=(0, 1, 0)))
+        result = register_pair(*views, [wrong])
+        assert result.fallback_used
+        assert result.method == GLOBAL_METHOD
+        assert result.ok
+        assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
+        assert [c.name for c in result.candidates] == [GLOBAL_METHOD, "network"]
+        assert not result.candidates[1].verdict.ok
+
+    def test_ranks_the_right_hypothesis_first(self, views, T_gt):
+        hypotheses = [PoseHypothesis("wrong", perturbed(T_gt, views[0], 120.0, axis=(1, 0, 0))),
+                      PoseHypothesis("right", perturbed(T_gt, views[0], 4.0))]
+        result = register_pair(*views, hypotheses)
+        assert [c.name for c in result.candidates] == ["right", "wrong"]
+        assert not result.fallback_used
+
+    def test_no_hypothesis_means_global_registration(self, views, T_gt):
+        result = register_pair(*views, [])
+        assert result.fallback_used
+        assert result.method == GLOBAL_METHOD
+        assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
+
+    def test_fallback_can_be_switched_off(self, views, T_gt):
+        wrong = PoseHypothesis("network", perturbed(T_gt, views[0], 90.0, axis=(0, 1, 0)))
+        result = register_pair(*views, [wrong], RegisterOptions(fallback=False))
+        assert not result.fallback_used
+        assert not result.ok
+        assert result.method == "network"
+
+    def test_accepts_prepared_clouds(self, views, T_gt):
+        source = ScanCloud.from_view(views[0])
+        target = ScanCloud.from_view(views[1], source.size)
+        result = register_pair(source, target, [identity_hypothesis()])
+        assert result.ok
+        assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
+        np.testing.assert_array_equal(result.best.T_init.shape, (4, 4))

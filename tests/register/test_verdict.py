@@ -1,0 +1,73 @@
+"""The verdict: right poses pass, wrong ones fail for a reason that names the check."""
+
+import numpy as np
+import pytest
+
+from scanalign.geometry.transforms import invert
+from scanalign.register.cloud import ScanCloud
+from scanalign.register.icp import refine_icp
+from scanalign.register.options import IcpOptions, VerdictOptions
+from scanalign.register.verdict import judge, visibility_violation
+from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed
+
+
+@pytest.fixture(scope="module")
+def pair():
+    view0, view1 = cached_turntable(2, 45)
+    source = ScanCloud.from_view(view0)
+    return view0, view1, source, ScanCloud.from_view(view1, source.size)
+
+
+class TestVisibilityViolation:
+    def test_right_pose_barely_violates(self, pair):
+        view0, view1, source, target = pair
+        T = gt_T_1_from_0(view0, view1)
+        assert visibility_violation(source, target, T, 0.02 * source.size) < 0.06
+        assert visibility_violation(target, source, invert(T), 0.02 * source.size) < 0.06
+
+    def test_turned_round_pose_violates(self, pair):
+        view0, view1, source, target = pair
+        T = perturbed(gt_T_1_from_0(view0, view1), view0, 180.0, axis=(0, 1, 0))
+        assert visibility_violation(source, target, T, 0.02 * source.size) > 0.3
+
+
+class TestJudge:
+    def test_right_pose_is_ok(self, pair):
+        view0, view1, source, target = pair
+        T_gt = gt_T_1_from_0(view0, view1)
+        icp = refine_icp(source, target, T_gt, IcpOptions())
+        verdict = judge(icp, T_gt, True, source, target, VerdictOptions())
+        assert verdict.ok, verdict.summary
+        assert verdict.summary == "ok"
+        assert verdict.correction_deg < 0.5
+        assert 0 < verdict.score <= 1
+
+    def test_wrong_minimum_fails(self, pair):
+        view0, view1, source, target = pair
+        T_start = perturbed(gt_T_1_from_0(view0, view1), view0, 60.0, axis=(0, 0, 1))
+        icp = refine_icp(source, target, T_start, IcpOptions())
+        verdict = judge(icp, T_start, False, source, target, VerdictOptions())
+        assert not verdict.ok
+        assert "visibility" in verdict.summary or "rmse" in verdict.summary
+        assert verdict.correction_deg is None
+
+    def test_large_correction_of_an_informative_start_disagrees(self, pair):
+        view0, view1, source, target = pair
+        T_gt = gt_T_1_from_0(view0, view1)
+        icp = refine_icp(source, target, T_gt, IcpOptions())
+        T_claimed = perturbed(T_gt, view0, 20.0)
+        verdict = judge(icp, T_claimed, True, source, target, VerdictOptions())
+        assert not verdict.ok
+        assert "ICP moved the start by 20.0 deg" in verdict.summary
+        uninformed = judge(icp, T_claimed, False, source, target, VerdictOptions())
+        assert uninformed.ok
+
+    def test_no_overlap_scores_zero(self, pair):
+        view0, view1, source, target = pair
+        far = np.eye(4)
+        far[0, 3] = 10 * source.size
+        icp = refine_icp(source, target, far, IcpOptions())
+        verdict = judge(icp, far, False, source, target, VerdictOptions())
+        assert icp.fitness == 0
+        assert not verdict.ok
+        assert verdict.score == 0

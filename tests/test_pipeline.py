@@ -1,0 +1,277 @@
+"""align_sequence end to end on small rendered turntables, and its written outputs."""
+
+import json
+
+import cv2
+import numpy as np
+import open3d as o3d
+import pytest
+import trimesh
+
+from scanalign.errors import InputError, RegistrationError
+from scanalign.fuse import MeshOptions
+from scanalign.geometry.transforms import invert, make_transform, rotation_error_deg
+from scanalign.io.pointcloud import read_poses
+from scanalign.pipeline import (
+    AlignOptions,
+    AlignOutputs,
+    align_sequence,
+    check_outputs,
+    write_outputs,
+)
+from scanalign.register import GLOBAL_METHOD, PoseHypothesis
+from scanalign.scan import View
+from tests.register.scenes import (
+    cached_turntable,
+    gt_T_1_from_0,
+    intrinsics,
+    perturbed,
+    render_view,
+    ring_extrinsics,
+)
+
+
+def world_errors_deg(result, views) -> dict[int, float]:
+    """Rotation error of each aligned view's world pose against its ground truth."""
+    return {k: rotation_error_deg(T[:3, :3], invert(make_transform(views[k].R, views[k].t))[:3, :3])
+            for k, T in result.T_world_from_view.items()}
+
+
+def gt_estimator(v0: View, v1: View) -> list[PoseHypothesis]:
+    return [PoseHypothesis("gt", gt_T_1_from_0(v0, v1))]
+
+
+def wrong_estimator(v0: View, v1: View) -> list[PoseHypothesis]:
+    return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0, axis=(0, 1, 0)))]
+
+
+def torus_view(width=96, height=80) -> View:
+    """A different object from the same ring camera: it cannot register with the blob."""
+    mesh = o3d.geometry.TriangleMesh.create_torus(torus_radius=0.9, tube_radius=0.35)
+    mesh.compute_vertex_normals()
+    R, t = ring_extrinsics(60.0)
+    return render_view(mesh, R, t, intrinsics(width, height), width, height)
+
+
+@pytest.fixture(scope="module")
+def turntable8():
+    return cached_turntable(8, 45)
+
+
+@pytest.fixture(scope="module")
+def aligned8(turntable8):
+    calls = []
+    result = align_sequence(turntable8, progress=lambda *args: calls.append(args))
+    return result, calls
+
+
+class TestAlignSequence:
+    def test_every_view_within_one_degree(self, aligned8, turntable8):
+        result, _ = aligned8
+        errors = world_errors_deg(result, turntable8)
+        assert sorted(errors) == list(range(8))
+        assert max(errors.values()) < 1.0
+        assert result.world == "ground-truth frame of view 0"
+        assert result.warnings == ()
+
+    def test_loop_detected_and_closed(self, aligned8):
+        result, _ = aligned8
+        assert result.loop_closed
+        loop = [p for p in result.pairs if p.kind == "loop"]
+        assert [(p.source, p.target) for p in loop] == [(7, 0)]
+        assert loop[0].registered and not loop[0].pruned
+        assert result.loop_correction_deg < 2.0
+        assert len(result.pose_graph.edges) == 8
+
+    def test_pair_reports(self, aligned8):
+        result, _ = aligned8
+        odometry = [p for p in result.pairs if p.kind == "odometry"]
+        assert [(p.source, p.target) for p in odometry] == [(k, k + 1) for k in range(7)]
+        for p in odometry:
+            assert p.step_deg == pytest.approx(45.0, abs=1.0)
+            assert p.registered and p.verdict == "ok"
+            assert p.method in ("identity", GLOBAL_METHOD)
+            assert 0 < p.rmse_relative < 0.02
+
+    def test_fused_cloud_and_timings(self, aligned8):
+        result, _ = aligned8
+        assert len(result.cloud.points) > 5000
+        assert set(np.unique(result.cloud.view_ids)) == set(range(8))
+        times = result.times
+        assert times.total == pytest.approx(times.prepare + times.pairwise + times.loop
+                                            + times.graph + times.fuse)
+        assert times.pairwise > 0
+
+    def test_progress_reports_every_stage(self, aligned8):
+        _, calls = aligned8
+        stages = [c[0] for c in calls]
+        assert list(dict.fromkeys(stages)) == ["prepare", "pairwise", "loop closure",
+                                              "pose graph", "fuse"]
+        last = {c[0]: c for c in calls}
+        assert all(done == total for _, done, total, _ in last.values())
+        assert last["pairwise"][1:3] == (7, 7)
+
+    def test_network_hypotheses_are_used(self):
+        views = cached_turntable(4, 45)
+        result = align_sequence(views, AlignOptions(loop=False), pose_estimator=gt_estimator)
+        assert [p.method for p in result.pairs] == ["gt"] * 3
+        assert not any(p.fallback_used for p in result.pairs)
+        assert max(world_errors_deg(result, views).values()) < 0.5
+
+    def test_fallback_replaces_a_wrong_network_pose(self):
+        views = cached_turntable(3, 45)
+        result = align_sequence(views, pose_estimator=wrong_estimator)
+        assert [p.method for p in result.pairs] == [GLOBAL_METHOD] * 2
+        assert all(p.fallback_used and p.registered for p in result.pairs)
+        assert max(world_errors_deg(result, views).values()) < 0.5
+
+    def test_loop_can_be_refused(self, turntable8):
+        result = align_sequence(turntable8[:4], AlignOptions(loop=False))
+        assert not result.loop_closed
+        assert all(p.kind == "odometry" for p in result.pairs)
+
+    def test_skip_edges(self):
+        views = cached_turntable(4, 30)
+        result = align_sequence(views, AlignOptions(skip_edges=True, gt_world=False))
+        skips = [(p.source, p.target) for p in result.pairs if p.kind == "skip"]
+        assert skips == [(0, 2), (1, 3)]
+        assert result.world == "camera frame of view 0"
+        np.testing.assert_allclose(result.T_world_from_view[0], np.eye(4), atol=1e-9)
+
+
+class TestUnregisteredPairs:
+    @pytest.fixture(scope="class")
+    @classmethod
+    def views(cls):
+        return [*cached_turntable(2, 30), torus_view()]
+
+    def test_keeps_the_largest_aligned_part_with_a_warning(self, views):
+        result = align_sequence(views)
+        assert result.aligned_views == (0, 1)
+        assert any("views 2 could not be aligned" in w for w in result.warnings)
+        assert any(w.startswith("pair 1->2 (odometry) not registered") for w in result.warnings)
+        assert [p.registered for p in result.pairs] == [True, False]
+        assert set(np.unique(result.cloud.view_ids)) == {0, 1}
+
+    def test_strict_raises(self, views):
+        with pytest.raises(RegistrationError, match="views 2 could not be aligned"):
+            align_sequence(views, AlignOptions(strict=True))
+
+    def test_nothing_registered_raises(self, views):
+        with pytest.raises(RegistrationError, match="no pair"):
+            align_sequence([views[0], views[2]])
+
+
+class TestBadInput:
+    def test_needs_two_views(self, turntable8):
+        with pytest.raises(InputError, match="at least 2 views"):
+            align_sequence(turntable8[:1])
+
+    def test_names_a_view_with_too_few_pixels(self, turntable8):
+        sparse = turntable8[2]
+        depth = np.zeros_like(sparse.depth)
+        depth[40, 40:60] = 3.0
+        views = [turntable8[0], turntable8[1],
+                 View(sparse.image, depth, sparse.normals, sparse.K, sparse.R, sparse.t)]
+        with pytest.raises(InputError, match="view 2: only 20 valid depth pixels"):
+            align_sequence(views)
+
+
+class TestOutputs:
+    @pytest.fixture(scope="class")
+    @classmethod
+    def written(cls, tmp_path_factory, aligned8, turntable8):
+        folder = tmp_path_factory.mktemp("out")
+        outputs = AlignOutputs(cloud=folder / "cloud.ply", poses=folder / "poses.json",
+                               pose_graph=folder / "graph.json", preview=folder / "preview.png")
+        check_outputs(outputs)
+        write_outputs(aligned8[0], turntable8, outputs)
+        return folder, outputs, aligned8[0]
+
+    def test_only_the_asked_files(self, written):
+        folder, _, _ = written
+        assert sorted(p.name for p in folder.iterdir()) == ["cloud.ply", "graph.json",
+                                                             "poses.json", "preview.png"]
+
+    def test_binary_ply_readable_by_open3d(self, written):
+        folder, _, result = written
+        assert b"format binary_little_endian" in (folder / "cloud.ply").read_bytes()[:200]
+        cloud = o3d.io.read_point_cloud(str(folder / "cloud.ply"))
+        assert len(cloud.points) == len(result.cloud.points)
+        np.testing.assert_allclose(np.asarray(cloud.normals), result.cloud.normals, atol=1e-6)
+        assert cloud.has_colors()
+
+    def test_ply_readable_by_trimesh(self, written):
+        folder, _, result = written
+        loaded = trimesh.load(folder / "cloud.ply")
+        assert isinstance(loaded, trimesh.PointCloud)
+        assert len(loaded.vertices) == len(result.cloud.points)
+        vertex = loaded.metadata["_ply_raw"]["vertex"]["data"]
+        normals = np.stack([vertex["nx"], vertex["ny"], vertex["nz"]], axis=-1).reshape(-1, 3)
+        np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+
+    def test_poses_report(self, written):
+        folder, _, result = written
+        poses = read_poses(folder / "poses.json")
+        assert sorted(poses) == list(range(8))
+        for k, T in poses.items():
+            np.testing.assert_allclose(T, result.T_world_from_view[k], atol=1e-12)
+        report = json.loads((folder / "poses.json").read_text())
+        pair = report["pairs"][0]
+        assert (pair["source"], pair["target"], pair["kind"]) == (0, 1, "odometry")
+        assert {"method", "fitness", "inlier_rmse", "step_deg", "verdict"} <= set(pair)
+
+    def test_open3d_pose_graph(self, written):
+        folder, _, result = written
+        graph = o3d.io.read_pose_graph(str(folder / "graph.json"))
+        assert len(graph.nodes) == 8
+        assert result.pose_graph_views == tuple(range(8))
+        np.testing.assert_allclose(graph.nodes[3].pose, result.T_world_from_view[3], atol=1e-9)
+
+    def test_preview_png(self, written):
+        folder, _, _ = written
+        image = cv2.imread(str(folder / "preview.png"))
+        assert image.shape[0] > 600 and image.shape[1] >= 960
+        assert image.std() > 20
+
+    def test_mesh_output(self, tmp_path):
+        views = cached_turntable(4, 90)
+        result = align_sequence(views, AlignOptions(mesh=MeshOptions(depth=6)),
+                                pose_estimator=gt_estimator)
+        outputs = AlignOutputs(cloud=tmp_path / "c.ply", mesh=tmp_path / "m.ply")
+        write_outputs(result, views, outputs)
+        mesh = trimesh.load(tmp_path / "m.ply")
+        assert len(mesh.faces) == len(result.mesh.triangles) > 0
+
+    def test_mesh_output_needs_a_mesh(self, tmp_path, aligned8, turntable8):
+        with pytest.raises(ValueError, match="AlignOptions.mesh"):
+            write_outputs(aligned8[0], turntable8,
+                          AlignOutputs(cloud=tmp_path / "c.ply", mesh=tmp_path / "m.ply"))
+        assert list(tmp_path.iterdir()) == []
+
+    def test_failed_write_leaves_nothing(self, tmp_path, aligned8, turntable8, monkeypatch):
+        def broken(path, *args, **kwargs):
+            with open(path, "wb") as f:
+                f.write(b"ply\npartial")
+            raise OSError("disk full")
+
+        monkeypatch.setattr(o3d.io, "write_point_cloud", broken)
+        with pytest.raises(OSError, match="disk full"):
+            write_outputs(aligned8[0], turntable8, AlignOutputs(cloud=tmp_path / "cloud.ply"))
+        assert list(tmp_path.iterdir()) == []
+
+
+class TestCheckOutputs:
+    def test_missing_folder(self, tmp_path):
+        with pytest.raises(InputError, match="does not exist"):
+            check_outputs(AlignOutputs(cloud=tmp_path / "nope" / "c.ply"))
+
+    def test_would_overwrite_an_input(self, tmp_path):
+        source = tmp_path / "depth0.png"
+        source.write_bytes(b"x")
+        with pytest.raises(InputError, match="overwrite an input"):
+            check_outputs(AlignOutputs(cloud=tmp_path / "c.ply", preview=source), [source])
+
+    def test_same_path_twice(self, tmp_path):
+        with pytest.raises(InputError, match="twice"):
+            check_outputs(AlignOutputs(cloud=tmp_path / "c.ply", mesh=tmp_path / "c.ply"))
