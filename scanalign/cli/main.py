@@ -5,7 +5,8 @@ from __future__ import annotations
 import typer
 
 from scanalign import __version__
-from scanalign.cli import info, synth, train
+from scanalign.cli import align, info, synth, train
+from scanalign.cli import eval as eval_cmd
 
 app = typer.Typer(
     name="scanalign",
@@ -33,3 +34,5 @@ def main(
 app.command("info")(info.info_command)
 app.command("synth")(synth.synth_command)
 app.command("train")(train.train_command)
+app.command("align")(align.align_command)
+app.command("eval")(eval_cmd.eval_command)

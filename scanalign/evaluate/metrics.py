@@ -98,6 +98,10 @@ def pose_errors(T_est: np.ndarray, T_gt: np.ndarray, points0: np.ndarray, size: 
     """PoseErrors of T_est (4, 4) vs T_gt (4, 4); points0: (N, 3) view-0 points with a
     correspondence (scene units); size: the object size (scene units); cube_scale: the
     unit-cube scale s of the pair (X_cube = s (X - mu)), so AE_cube = s AE (same points)."""
+    if np.shape(T_est) != (4, 4) or np.shape(T_gt) != (4, 4):
+        raise ValueError(f"poses must be (4, 4), got {np.shape(T_est)} and {np.shape(T_gt)}")
+    if np.ndim(points0) != 2 or np.shape(points0)[1] != 3 or len(points0) == 0:
+        raise ValueError(f"points0 must be (N, 3) with N > 0, got {np.shape(points0)}")
     T, T_gt_ = (torch.as_tensor(np.asarray(x, np.float64))[None] for x in (T_est, T_gt))
     vertices = torch.as_tensor(np.asarray(points0, np.float64)).T[None, :, :, None]
     valid = torch.ones(1, 1, vertices.shape[2], 1, dtype=torch.float64)

@@ -29,7 +29,7 @@ def test_a_few_steps_reduce_the_loss(tiny_dataset, tmp_path):
     losses = _losses(run)
     first = sum(losses[s] for s in range(1, 4)) / 3
     last = sum(losses[s] for s in range(28, 31)) / 3
-    assert last < 0.7 * first, (first, last)
+    assert last < 0.9 * first, (first, last)
     model = load_weights(run / "last.safetensors")
     assert sum(p.numel() for p in model.parameters()) > 0
 

@@ -1,0 +1,131 @@
+"""`scanalign align SCANS -o cloud.ply`: network poses -> ICP -> pose graph -> fused PLY."""
+
+from __future__ import annotations
+
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from scanalign.cli.common import ProgressCallback, console, err_console, handle_errors, make_progress
+from scanalign.errors import InputError
+
+
+class PoseChoice(str, Enum):
+    best = "best"
+    three_step = "3step"
+    procrustes = "procrustes"
+    none = "none"
+
+
+class ColorBy(str, Enum):
+    intensity = "intensity"
+    view = "view"
+
+
+POSE_HYPOTHESES = {PoseChoice.best: ("3step", "procrustes"), PoseChoice.three_step: ("3step",),
+                   PoseChoice.procrustes: ("procrustes",), PoseChoice.none: ()}
+
+
+@handle_errors
+def align_command(
+    scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
+    pose: Annotated[PoseChoice, typer.Option(
+        help="Network pose(s) that start ICP: best = 3step and procrustes, the better kept; "
+             "none = classical FPFH + RANSAC only.")] = PoseChoice.best,
+    weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
+                                                 "default: the shipped weights_train/.")] = None,
+    loop: Annotated[bool | None, typer.Option(
+        "--loop/--no-loop", help="Close the loop last -> first (default: when the views go round).")]
+    = None,
+    skip_edges: Annotated[bool, typer.Option(help="Also register k -> k+2.")] = False,
+    voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
+                                                "(default: from the data).")] = None,
+    color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,
+    mesh: Annotated[Path | None, typer.Option(help="Also write a Poisson mesh (.ply).")] = None,
+    poses: Annotated[Path | None, typer.Option(help="Write world-from-view poses and the pair "
+                                               "report (.json).")] = None,
+    pose_graph: Annotated[Path | None, typer.Option(help="Write the Open3D pose graph (.json).")]
+    = None,
+    preview: Annotated[Path | None, typer.Option(help="Write a before/after picture (.png).")] = None,
+    strict: Annotated[bool, typer.Option(help="Fail unless every view is aligned.")] = False,
+    depth_scale: Annotated[float, typer.Option(help="RGB-D recordings: depth units per metre.")]
+    = 1000.0,
+) -> None:
+    """Align a turntable sequence of partial scans into one fused point cloud."""
+    from scanalign.fuse import FuseOptions, MeshOptions
+    from scanalign.pipeline import AlignOptions, AlignOutputs, align_sequence, check_outputs, write_outputs
+
+    outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
+    _check_suffixes(outputs)
+    check_outputs(outputs, _input_files(scans))
+    started = time.monotonic()
+    views = _load(scans, depth_scale)
+    estimator = _estimator(weights, POSE_HYPOTHESES[pose])
+    options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
+                           mesh=MeshOptions() if mesh is not None else None, loop=loop,
+                           skip_edges=skip_edges, strict=strict)
+    with make_progress() as progress:
+        result = align_sequence(views, options, estimator, ProgressCallback(progress))
+    write_outputs(result, views, outputs)
+    _summary(result, time.monotonic() - started, outputs)
+
+
+def _check_suffixes(outputs) -> None:
+    wanted = {"cloud": ".ply", "mesh": ".ply", "poses": ".json", "pose_graph": ".json", "preview": ".png"}
+    for name, suffix in wanted.items():
+        path = getattr(outputs, name)
+        if path is not None and Path(path).suffix.lower() != suffix:
+            raise InputError(f"{path}: the {name.replace('_', ' ')} output must end in {suffix}")
+
+
+def _input_files(scans: Path) -> list[Path]:
+    if not scans.exists():
+        raise InputError(f"{scans}: does not exist")
+    return [p for p in scans.rglob("*") if p.is_file()] if scans.is_dir() else [scans]
+
+
+def _load(scans: Path, depth_scale: float):
+    from scanalign.io.rgbd import is_rgbd_recording, read_rgbd_recording
+    from scanalign.io.sequence import read_sequence
+
+    if is_rgbd_recording(scans):
+        return read_rgbd_recording(scans, depth_scale)
+    return read_sequence(scans).views
+
+
+def _estimator(weights: Path | None, methods: tuple[str, ...]):
+    """The network's hypotheses per pair, or none (classical pipeline)."""
+    if not methods:
+        return lambda view0, view1: []
+    from scanalign.register.network import NetworkPoseEstimator, default_weights
+
+    path = weights if weights is not None else default_weights()
+    if weights is None and not path.is_file():
+        raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
+    estimator = NetworkPoseEstimator(path)
+    return lambda view0, view1: estimator.hypotheses(view0, view1, methods)
+
+
+def _summary(result, seconds: float, outputs) -> None:
+    table = Table("pair", "kind", "method", "step °", "fitness", "rmse %", "verdict", title="pairs")
+    for p in result.pairs:
+        verdict = "[green]ok[/]" if p.verdict == "ok" else f"[red]{p.verdict}[/]"
+        if p.pruned:
+            verdict += " (pruned)"
+        table.add_row(f"{p.source}->{p.target}", p.kind, p.method, f"{p.step_deg:.1f}",
+                      f"{p.fitness:.3f}", f"{100 * p.rmse_relative:.2f}", verdict)
+    console.print(table)
+    t = result.times
+    console.print(f"aligned {len(result.aligned_views)}/{result.n_views} views; loop closed: "
+                  f"{'yes' if result.loop_closed else 'no'}, correction {result.loop_correction_deg:.2f}°; "
+                  f"{len(result.cloud.points)} points")
+    console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, loop {t.loop:.2f} s, "
+                  f"graph {t.graph:.2f} s, fuse {t.fuse:.2f} s; total {seconds:.2f} s")
+    for warning in result.warnings:
+        err_console.print(f"[yellow]warning:[/] {warning}")
+    console.print(f"wrote {', '.join(str(p) for p in outputs.paths())}")

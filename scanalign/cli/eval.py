@@ -1,0 +1,61 @@
+"""`scanalign eval PATH --gt`: flow and pose errors of every method against ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from scanalign.cli.common import ProgressCallback, console, err_console, handle_errors, make_progress
+from scanalign.errors import InputError
+
+
+@handle_errors
+def eval_command(
+    path: Annotated[Path, typer.Argument(
+        help="A pair dataset (train/ test/ of pair scenes), one pair scene, or a sequence.")],
+    gt: Annotated[bool, typer.Option("--gt", help="Compare with the ground truth (R, t in the "
+                                     "data JSONs, flows); required.")] = False,
+    split: Annotated[str, typer.Option(help="Split of a dataset to evaluate.")] = "test",
+    methods: Annotated[str | None, typer.Option(
+        help="Comma-separated pose methods (pairs; default all): net-1step, net-3step, "
+             "net-procrustes, each +icp, scanalign, fpfh-ransac+icp, icp, sift-ransac, "
+             "sift-ransac+icp.")] = None,
+    weights: Annotated[Path | None, typer.Option(
+        help="Flow2PoseNet weights (default $SCANALIGN_WEIGHTS or the shipped ones).")] = None,
+    limit: Annotated[int | None, typer.Option(help="Evaluate the first N pairs only.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of every RANSAC and of mesh sampling.")] = 0,
+    json_path: Annotated[Path | None, typer.Option(
+        "--json", help="Write every figure, the software versions and the seed here.")] = None,
+    markdown: Annotated[Path | None, typer.Option(help="Write the tables as markdown here.")] = None,
+    plot: Annotated[Path | None, typer.Option(
+        help="Write a PNG of recall against the rotation threshold here.")] = None,
+) -> None:
+    """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
+    RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
+    mesh for a sequence."""
+    from rich.table import Table as RichTable
+
+    from scanalign.evaluate.run import check_output_paths, evaluate_path, tables, write_outputs
+
+    if not gt:
+        raise InputError("eval compares with the ground truth: pass --gt")
+    check_output_paths([json_path, markdown, plot])
+    names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None
+    with make_progress() as progress:
+        evaluation = evaluate_path(path, split, names, weights, limit, seed,
+                                   ProgressCallback(progress))
+    for table in tables(evaluation):
+        rich_table = RichTable(title=table.title, caption=table.note or None, title_justify="left")
+        for i, column in enumerate(table.columns):
+            rich_table.add_column(column, justify="left" if i == 0 else "right")
+        for row in table.rows:
+            rich_table.add_row(*row)
+        console.print(rich_table)
+    for warning in evaluation.warnings:
+        err_console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+    write_outputs(evaluation, seed, json_path, markdown, plot)
+    for label, target in (("JSON", json_path), ("markdown", markdown), ("plot", plot)):
+        if target is not None:
+            console.print(f"{label}: {target}")

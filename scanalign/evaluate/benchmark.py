@@ -1,0 +1,218 @@
+"""The benchmark: render a fixed, seeded test set (if missing), evaluate every method on it
+and write the results table (markdown + JSON + recall plot).
+
+The set: pair scenes of the test objects (unseen in training) in both light modes (each
+pair draws its light mode), in angle ranges of 30-60 and 60-100 degrees by default, and
+turntable sequences of the test objects: 8 views 45 degrees apart, plus 5 views at 72
+and 4 views at 90 degrees, alternating inconsistent and consistent light.
+
+Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 400] ...
+(--help lists the options); the printed command reproduces the table exactly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from scanalign.errors import InputError, ScanalignError
+from scanalign.evaluate.methods import METHOD_NAMES
+from scanalign.evaluate.pairs import PairEvaluation, evaluate_scenes
+from scanalign.evaluate.plot import plot_recall
+from scanalign.evaluate.report import (
+    pair_tables,
+    report_json,
+    sequences_table,
+    to_markdown,
+    write_markdown,
+    write_report_json,
+)
+from scanalign.evaluate.run import recall_panels
+from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
+from scanalign.io.dataset import list_scenes
+from scanalign.synth import PairOptions, render_dataset, render_sequence
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """pairs: total pair scenes, split evenly over `ranges` ((min, max) degrees);
+    sequences: (views, step_deg, count) turntable sets; size: (width, height) px of every
+    rendering; weights: None = the default weights; methods: None = all."""
+
+    out: Path = Path("data/benchmark")
+    pairs: int = 400
+    ranges: tuple[tuple[float, float], ...] = ((30.0, 60.0), (60.0, 100.0))
+    sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 3), (4, 90.0, 3))
+    size: tuple[int, int] = (160, 128)
+    seed: int = 0
+    workers: int = 2
+    weights: Path | None = None
+    methods: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True)
+class BenchmarkResult:
+    """The evaluated pairs and sequences, and the seconds each part took."""
+
+    pairs: PairEvaluation
+    sequences: tuple[SequenceEvaluation, ...]
+    seconds_pairs: float
+    seconds_sequences: float
+
+
+def pairs_per_range(config: BenchmarkConfig) -> int:
+    return max(1, config.pairs // len(config.ranges))
+
+
+def pair_folders(config: BenchmarkConfig) -> list[Path]:
+    return [config.out / f"pairs-{lo:g}-{hi:g}" for lo, hi in config.ranges]
+
+
+def sequence_folders(config: BenchmarkConfig) -> list[tuple[Path, int, float, int]]:
+    """(folder, views, step, index) of every sequence; index i picks test object i."""
+    return [(config.out / "sequences" / f"{views}x{step:g}-{i:02d}", views, step, i)
+            for views, step, count in config.sequences for i in range(count)]
+
+
+def render(config: BenchmarkConfig, progress=None) -> None:
+    """Render what is missing: each range's test split (resumed) and each sequence."""
+    width, height = config.size
+    for i, ((lo, hi), folder) in enumerate(zip(config.ranges, pair_folders(config))):
+        options = PairOptions(width=width, height=height, min_angle=lo, max_angle=hi, light="mixed")
+        # a seed per range: scene k of every range would otherwise draw the same light
+        render_dataset(folder, "test", pairs_per_range(config), options, config.seed * 100 + i,
+                       config.workers, resume=True, progress=progress)
+    for folder, views, step, i in sequence_folders(config):
+        seed = config.seed * 1000 + views * 100 + i
+        if folder.is_dir():
+            _check_sequence(folder, seed, config.size)
+        else:
+            light = "inconsistent" if i % 2 == 0 else "consistent"
+            render_sequence(folder, views, step, i, light, config.size, seed=seed)
+
+
+def _check_sequence(folder: Path, seed: int, size: tuple[int, int]) -> None:
+    """InputError unless an existing sequence was rendered with this seed and size."""
+    path = folder / "sequence.json"
+    try:
+        made = json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise InputError(f"{path}: missing or unreadable; remove {folder} to render it again") from None
+    if made.get("seed") != seed or tuple(made.get("size", ())) != tuple(size):
+        raise InputError(f"{folder}: rendered with another seed or size; use another --out")
+
+
+def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
+    """Render (if missing), then evaluate the pairs and align every sequence."""
+    if config.weights is not None and not Path(config.weights).is_file():
+        raise InputError(f"{config.weights}: no such weights file")
+    render(config, progress)
+    start = time.perf_counter()
+    # a folder may hold more scenes from an earlier, larger run: take this run's
+    scenes = [s for folder in pair_folders(config)
+              for s in list_scenes(folder, "test")[:pairs_per_range(config)]]
+    pairs = evaluate_scenes(scenes, config.methods, config.weights, config.seed, progress)
+    middle = time.perf_counter()
+    sequences = []
+    for i, (folder, *_) in enumerate(sequence_folders(config)):
+        sequences.append(evaluate_sequence(folder, config.weights, config.seed))
+        if progress:
+            progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
+    return BenchmarkResult(pairs, tuple(sequences), middle - start, time.perf_counter() - middle)
+
+
+def command_line(config: BenchmarkConfig) -> str:
+    """The command that reproduces `config` (every option spelled out)."""
+    args = ["python", "-m", "scanalign.evaluate.benchmark", "--out", str(config.out),
+            "--pairs", str(config.pairs),
+            "--ranges", ",".join(f"{lo:g}-{hi:g}" for lo, hi in config.ranges),
+            "--sequences", ",".join(f"{v}x{s:g}x{n}" for v, s, n in config.sequences),
+            "--size", f"{config.size[0]}x{config.size[1]}", "--seed", str(config.seed)]
+    if config.weights is not None:
+        args += ["--weights", str(config.weights)]
+    if config.methods is not None:
+        args += ["--methods", ",".join(config.methods)]
+    return shlex.join(args)
+
+
+def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
+    """results.md, results.json and recall.png in `config.out`; returns the markdown."""
+    header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(result.sequences)} "
+              f"sequences ({config.size[0]}x{config.size[1]}, seed {config.seed}, weights "
+              f"{result.pairs.weights or 'none'}).\n\nReproduce: `{command_line(config)}`\n")
+    tables = [*pair_tables(result.pairs)]
+    if result.sequences:
+        tables.append(sequences_table(result.sequences))
+    write_markdown(config.out / "results.md", tables, header)
+    write_report_json(config.out / "results.json", report_json(
+        "benchmark", result, config.seed, command=command_line(config)))
+    plot_recall(recall_panels(result.pairs), config.out / "recall.png")
+    return header + "\n" + to_markdown(tables)
+
+
+def _ranges(text: str) -> tuple[tuple[float, float], ...]:
+    """'30-60,60-100' -> ((30, 60), (60, 100))."""
+    return tuple(tuple(float(x) for x in part.split("-")) for part in text.split(","))
+
+
+def _sequences(text: str) -> tuple[tuple[int, float, int], ...]:
+    """'8x45x10,5x72x3' -> ((8, 45, 10), (5, 72, 3)); views x step x count; '' -> none."""
+    sets = []
+    for part in filter(None, text.split(",")):
+        views, step, count = part.split("x")
+        sets.append((int(views), float(step), int(count)))
+    return tuple(sets)
+
+
+def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
+    default = BenchmarkConfig()
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=default.out, help="Folder of the set and results.")
+    parser.add_argument("--pairs", type=int, default=default.pairs, help="Pair scenes in all.")
+    parser.add_argument("--ranges", type=_ranges, default=default.ranges,
+                        help="Angle ranges MIN-MAX (deg), comma-separated.")
+    parser.add_argument("--sequences", type=_sequences, default=default.sequences,
+                        help="Turntable sets VIEWSxSTEPxCOUNT, comma-separated ('' for none).")
+    parser.add_argument("--size", type=lambda s: tuple(int(x) for x in s.split("x")),
+                        default=default.size, help="Image size WIDTHxHEIGHT.")
+    parser.add_argument("--seed", type=int, default=default.seed)
+    parser.add_argument("--workers", type=int, default=default.workers, help="Rendering processes.")
+    parser.add_argument("--weights", type=Path, default=None)
+    parser.add_argument("--methods", type=lambda s: tuple(s.split(",")), default=None,
+                        help=f"Comma-separated, default all: {', '.join(METHOD_NAMES)}.")
+    args = parser.parse_args(argv)
+    return BenchmarkConfig(args.out, args.pairs, args.ranges, args.sequences, args.size, args.seed,
+                           args.workers, args.weights, args.methods)
+
+
+def _print_progress(stage: str, done: int, total: int, status: str) -> None:
+    """Progress lines on stderr, about every tenth of a stage."""
+    if done == total or done % max(1, total // 10) == 0:
+        print(f"{stage}: {done}/{total} {status}", file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    config = parse_args(argv)
+    try:
+        result = run_benchmark(config, _print_progress)
+        markdown = write_results(config, result)
+    except ScanalignError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(markdown)
+    for warning in result.pairs.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    print(f"pairs {result.seconds_pairs:.0f} s, sequences {result.seconds_sequences:.0f} s; "
+          f"results in {config.out / 'results.md'}, {config.out / 'results.json'}, "
+          f"{config.out / 'recall.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""Results as tables (rendered by the CLI with rich, or as markdown), JSON and files.
+
+A `Table` holds formatted cells only; every figure in it is also in the JSON
+(`to_jsonable` of the evaluation, in the same units: recall and Fl in %, errors in
+degrees, px, % of the object size, unit-cube units, seconds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import platform
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scanalign.evaluate.metrics import RECALL_LEVELS_DEG, STEP_BIN_EDGES_DEG, STRICT_AE_PCT
+from scanalign.evaluate.pairs import PairEvaluation
+from scanalign.evaluate.sequences import SequenceEvaluation
+from scanalign.evaluate.summary import ALL, GroupSummary
+from scanalign.io.atomic import write_bytes, write_json
+
+DEFINITIONS = {
+    "RRE": "rotation error arccos((tr(R^T R_gt) - 1) / 2), degrees",
+    "AE": "mean distance of R x + t to R_gt x + t_gt over the view-0 points with a "
+          "ground-truth correspondence; 'cube': in the network's unit-cube space (the "
+          "paper's AE), '%': in % of the object size (bounding-box diagonal)",
+    "TE": "||t - t_gt|| of T_1_from_0 in % of the object size",
+    "recall": f"R@{RECALL_LEVELS_DEG[0]:g}: RRE < {RECALL_LEVELS_DEG[0]:g} deg and AE < "
+              f"{STRICT_AE_PCT:g} % of size; R@{RECALL_LEVELS_DEG[1]:g}, R@{RECALL_LEVELS_DEG[2]:g}: "
+              "RRE below that many degrees; % of pairs, failures count as misses",
+    "medians": "over all pairs, a failure counting as infinite ('-' when over half failed); "
+               "AE cube mean over the pairs the method did not fail on",
+    "EPE": "mean end-point error of the network's flow in px; visible: points seen in both "
+           "views (sparse ground truth), occluded: only in the dense ground truth; Fl: % "
+           "of pixels with EPE > 3 px and > 5 % of the true flow",
+    "step bins": "each pair's true rotation to the nearest of 15/30/45/60/90 deg (edges "
+                 + ", ".join(f"{e:g}" for e in STEP_BIN_EDGES_DEG) + " deg)",
+    "time": "seconds per pair, shared work (the network's pass, clouds) charged to each "
+            "method using it",
+}
+
+
+@dataclass(frozen=True)
+class Table:
+    """title; columns: header texts; rows: formatted cells; note: a line under it."""
+
+    title: str
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+    note: str = ""
+
+
+def fmt(value: float | int | None, digits: int) -> str:
+    """A figure with `digits` decimals; '-' for None or non-finite."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def _light_title(light: str) -> str:
+    return "all pairs" if light == ALL else f"{light} light"
+
+
+def pair_tables(evaluation: PairEvaluation) -> list[Table]:
+    """Flow per light mode, poses per light mode, recall at 2 deg per step bin and light."""
+    lights = [g for g in evaluation.groups if g.step_bin is None]
+    tables = []
+    flows = [g for g in lights if g.flow is not None]
+    if flows:
+        tables.append(Table(
+            "Network flow (EPE px)", ("light", "pairs", "EPE visible", "EPE occluded",
+                                      "Fl visible %", "Fl occluded %"),
+            tuple((_light_title(g.light), str(g.flow.pairs), fmt(g.flow.epe_visible, 2),
+                   fmt(g.flow.epe_occluded, 2), fmt(g.flow.fl_visible, 1),
+                   fmt(g.flow.fl_occluded, 1)) for g in flows),
+            f"EPE at the {evaluation.flow_resolution}"))
+    tables += [_pose_table(g) for g in lights]
+    tables += [_step_table(evaluation, g.light) for g in lights]
+    return tables
+
+
+def _pose_table(group: GroupSummary) -> Table:
+    strict, loose, coarse = RECALL_LEVELS_DEG
+    columns = ("method", "pairs", "fail", f"R@{strict:g}", f"R@{loose:g}", f"R@{coarse:g}",
+               "RRE med", "AE cube mean", "AE cube med", "AE % med", "TE % med", "s/pair")
+    rows = tuple((m.method, str(m.pairs), str(m.failures), fmt(m.recall_2, 1), fmt(m.recall_5, 1),
+                  fmt(m.recall_15, 1), fmt(m.rre_median_deg, 2), fmt(m.ae_cube_mean, 4),
+                  fmt(m.ae_cube_median, 4), fmt(m.ae_pct_median, 2), fmt(m.te_pct_median, 2),
+                  fmt(m.seconds_mean, 3)) for m in group.methods)
+    return Table(f"Poses, {_light_title(group.light)} ({group.pairs} pairs)", columns, rows)
+
+
+def _step_table(evaluation: PairEvaluation, light: str) -> Table:
+    groups = [g for g in evaluation.groups if g.light == light and g.step_bin is not None]
+    columns = ("method", *(f"{g.step_bin} deg (n={g.pairs})" for g in groups))
+    rows = tuple((name, *(fmt(g.method(name).recall_2, 1) for g in groups))
+                 for name in evaluation.methods)
+    return Table(f"Recall R@{RECALL_LEVELS_DEG[0]:g} (%) per step size, {_light_title(light)}",
+                 columns, rows)
+
+
+def sequence_tables(evaluation: SequenceEvaluation) -> list[Table]:
+    """The figures of one sequence, then its registered pairs."""
+    e = evaluation
+    rows = [("views aligned", f"{len(e.aligned_views)}/{e.n_views}"),
+            ("loop closed", "yes" if e.loop_closed else "no"),
+            ("ATE rotation RMSE (deg)", fmt(e.trajectory.rotation_rmse_deg, 3)),
+            ("ATE translation RMSE (% size)", fmt(e.trajectory.translation_rmse_pct, 3)),
+            ("chained ATE rotation RMSE (deg)", fmt(e.trajectory_chained.rotation_rmse_deg, 3)),
+            ("chained ATE translation RMSE (% size)", fmt(e.trajectory_chained.translation_rmse_pct, 3))]
+    for label, drift in (("before", e.drift.before), ("after", e.drift.after)):
+        rows += [(f"loop drift {label} pose graph, RRE (deg)", fmt(drift and drift.rre_deg, 3)),
+                 (f"loop drift {label} pose graph, AE (% size)", fmt(drift and drift.ae_pct, 3))]
+    if e.surface is not None:
+        s = e.surface
+        rows += [("cloud-to-mesh median (% size)", fmt(s.median_pct, 3)),
+                 ("cloud-to-mesh p90 (% size)", fmt(s.p90_pct, 3)),
+                 ("Chamfer (% size)", fmt(s.chamfer_pct, 3))]
+    rows += [("object size (scene units)", fmt(e.object_size, 4)), ("align time (s)", fmt(e.seconds, 2))]
+    summary = Table(f"Sequence {e.folder}", ("figure", "value"), tuple(rows),
+                    f"pose hypotheses: {e.estimator}; world: {e.world}")
+    pairs = Table("Registered pairs", ("pair", "kind", "method", "registered", "RRE", "AE %",
+                                       "AE cube"),
+                  tuple((f"{p.source}->{p.target}", p.kind, p.method,
+                         "yes" if p.registered else ("pruned" if p.pruned else "no"),
+                         fmt(p.errors.rre_deg, 3), fmt(p.errors.ae_pct, 3),
+                         fmt(p.errors.ae_cube, 4)) for p in e.pairs))
+    return [summary, pairs]
+
+
+def sequences_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
+    """One row per sequence (for the benchmark)."""
+    rows = []
+    for e in evaluations:
+        s = e.surface
+        rows.append((Path(e.folder).name, f"{len(e.aligned_views)}/{e.n_views}",
+                     "yes" if e.loop_closed else "no", fmt(e.trajectory.rotation_rmse_deg, 2),
+                     fmt(e.trajectory.translation_rmse_pct, 2),
+                     fmt(e.drift.before and e.drift.before.rre_deg, 2),
+                     fmt(e.drift.after and e.drift.after.rre_deg, 2),
+                     fmt(s and s.median_pct, 2), fmt(s and s.p90_pct, 2), fmt(s and s.chamfer_pct, 2),
+                     fmt(e.seconds, 1)))
+    columns = ("sequence", "aligned", "loop", "ATE rot deg", "ATE trans %", "drift before deg",
+               "drift after deg", "mesh median %", "mesh p90 %", "Chamfer %", "s")
+    return Table("Turntable sequences (align)", columns, tuple(rows),
+                 "% of the object size; drift: RRE of the last view's pose relative to view 0")
+
+
+def to_markdown(tables: Sequence[Table]) -> str:
+    """Tables as markdown (a heading, a pipe table and the note each)."""
+    parts = []
+    for table in tables:
+        lines = [f"#### {table.title}", "", "| " + " | ".join(table.columns) + " |",
+                 "|" + "|".join(" --- " for _ in table.columns) + "|"]
+        lines += ["| " + " | ".join(row) + " |" for row in table.rows]
+        if table.note:
+            lines += ["", table.note]
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts) + "\n"
+
+
+def definitions_markdown() -> str:
+    return "\n".join(f"- {key}: {text}" for key, text in DEFINITIONS.items()) + "\n"
+
+
+def to_jsonable(value):
+    """Dataclasses, arrays, tuples, paths and numpy scalars -> JSON values; inf/NaN -> None."""
+    if dataclasses.is_dataclass(value):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def versions() -> dict[str, str]:
+    """Versions of the software that made the figures."""
+    import cv2
+    import open3d
+    import torch
+
+    import scanalign
+
+    return {"scanalign": scanalign.__version__, "torch": torch.__version__,
+            "open3d": open3d.__version__, "numpy": np.__version__, "opencv": cv2.__version__,
+            "python": platform.python_version()}
+
+
+def report_json(kind: str, evaluation, seed: int, **extra) -> dict:
+    """The JSON document: kind ('pairs', 'sequence', 'benchmark'), seed, versions, the
+    definitions of every figure and the evaluation itself."""
+    return {"kind": kind, "seed": seed, "versions": versions(), "definitions": DEFINITIONS,
+            **{k: to_jsonable(v) for k, v in extra.items()}, "evaluation": to_jsonable(evaluation)}
+
+
+def write_report_json(path: Path, document: dict) -> None:
+    write_json(Path(path), document)
+
+
+def write_markdown(path: Path, tables: Sequence[Table], header: str = "") -> None:
+    text = (header + "\n" if header else "") + to_markdown(tables) + "\n" + definitions_markdown()
+    write_bytes(Path(path), text.encode())

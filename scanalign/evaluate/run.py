@@ -1,0 +1,86 @@
+"""What `scanalign eval PATH --gt` does, as library calls: tell a pair dataset, a pair scene
+and a sequence apart, evaluate it, and write the JSON / markdown / plot outputs."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from scanalign.errors import InputError
+from scanalign.evaluate.pairs import PairEvaluation, evaluate_pairs, evaluate_scenes, rotation_errors
+from scanalign.evaluate.plot import plot_recall
+from scanalign.evaluate.report import (
+    Table,
+    pair_tables,
+    report_json,
+    sequence_tables,
+    write_markdown,
+    write_report_json,
+)
+from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
+from scanalign.io.dataset import is_dataset
+
+Evaluation = PairEvaluation | SequenceEvaluation
+Progress = Callable[[str, int, int, str], None]
+
+
+def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None = None,
+                  weights: Path | None = None, limit: int | None = None, seed: int = 0,
+                  progress: Progress | None = None) -> Evaluation:
+    """A dataset folder (its `split`) or one pair scene -> PairEvaluation; a sequence
+    folder -> SequenceEvaluation (`methods` and `limit` apply to pairs only)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: does not exist")
+    if path.is_dir() and is_dataset(path):
+        return evaluate_pairs(path, split, methods, weights, limit, seed, progress)
+    if (path / "flow0.png").is_file():
+        return evaluate_scenes([path], methods, weights, seed, progress)
+    if methods:
+        raise InputError(f"{path}: --methods applies to pair datasets; a sequence is aligned "
+                         "by `align` (with the network when weights are found)")
+    return evaluate_sequence(path, weights, seed, progress=progress)
+
+
+def tables(evaluation: Evaluation) -> list[Table]:
+    if isinstance(evaluation, PairEvaluation):
+        return pair_tables(evaluation)
+    return sequence_tables(evaluation)
+
+
+def check_output_paths(paths: Sequence[Path | None]) -> None:
+    """InputError (before any work) for an output whose folder is missing or not writable,
+    that is a folder, or that is named twice."""
+    given = [Path(p) for p in paths if p is not None]
+    for path in given:
+        folder = path.resolve().parent
+        if not folder.is_dir():
+            raise InputError(f"{path}: folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{path}: folder {folder} is not writable")
+        if path.is_dir():
+            raise InputError(f"{path}: is a folder")
+    if len({p.resolve() for p in given}) < len(given):
+        raise InputError("the same output path is given twice")
+
+
+def write_outputs(evaluation: Evaluation, seed: int, json_path: Path | None = None,
+                  markdown_path: Path | None = None, plot_path: Path | None = None) -> None:
+    """The JSON (every figure, versions, seed), the markdown tables and the recall plot."""
+    kind = "pairs" if isinstance(evaluation, PairEvaluation) else "sequence"
+    if json_path is not None:
+        write_report_json(json_path, report_json(kind, evaluation, seed))
+    if markdown_path is not None:
+        write_markdown(markdown_path, tables(evaluation))
+    if plot_path is not None:
+        plot_recall(recall_panels(evaluation), plot_path)
+
+
+def recall_panels(evaluation: Evaluation) -> dict:
+    """Plot panels: all pairs and each light mode per method; a sequence's pairs as 'align'."""
+    if isinstance(evaluation, SequenceEvaluation):
+        return {Path(evaluation.folder).name: {"align": [p.errors.rre_deg for p in evaluation.pairs]}}
+    lights = [g.light for g in evaluation.groups if g.step_bin is None]
+    return {("all pairs" if light == "all" else f"{light} light"): rotation_errors(evaluation, light)
+            for light in lights}

@@ -1,0 +1,173 @@
+"""Sequence evaluation: run `align` on a sequence with ground-truth poses and measure it.
+
+Frames: data<k>.json's R, t map the ground-truth world to camera k, so view k's true
+T_world_from_view is [R | t]^-1. `align` gives T_world_from_view in its own world (view
+0's ground-truth frame or camera frame); before comparing world poses or the fused cloud
+with the object's mesh (object.ply, in the ground-truth world) the two worlds are
+aligned by `sequence_metrics.align_worlds` (rigid fit of the camera centres).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from scanalign.errors import InputError
+from scanalign.evaluate.methods import load_network
+from scanalign.evaluate.metrics import PoseErrors, pose_errors
+from scanalign.evaluate.sequence_metrics import (
+    SurfaceErrors,
+    TrajectoryErrors,
+    align_worlds,
+    surface_errors,
+    trajectory_errors,
+)
+from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
+from scanalign.io.sequence import Sequence, read_sequence
+from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
+from scanalign.preprocess import unit_cube_normalisation
+from scanalign.register import GlobalOptions, RegisterOptions
+from scanalign.scan import View
+
+Progress = Callable[[str, int, int, str], None]
+
+
+@dataclass(frozen=True)
+class SequencePair:
+    """One registered pair of the sequence (odometry, loop or skip edge) against the
+    ground truth: errors of its T_target_from_source over the source view's points."""
+
+    source: int
+    target: int
+    kind: str
+    method: str
+    registered: bool
+    pruned: bool
+    errors: PoseErrors
+
+
+@dataclass(frozen=True)
+class LoopDrift:
+    """The pose of the last view relative to view 0 (the loop the turntable closes), as
+    the chained odometry gives it (before the pose graph) and after the optimisation;
+    None where that part of the result lacks one of the two views."""
+
+    before: PoseErrors | None
+    after: PoseErrors | None
+
+
+@dataclass(frozen=True)
+class SequenceEvaluation:
+    """`align` on one sequence against its ground truth.
+
+    estimator: what gave the pose hypotheses; trajectory: ATE of the optimised poses,
+    trajectory_chained: of the chained odometry; surface: the fused cloud against
+    object.ply (None without it); object_size and every length in scene units;
+    seconds: the time `align` took.
+    """
+
+    folder: str
+    n_views: int
+    aligned_views: tuple[int, ...]
+    estimator: str
+    world: str
+    loop_closed: bool
+    object_size: float
+    pairs: tuple[SequencePair, ...]
+    trajectory: TrajectoryErrors
+    trajectory_chained: TrajectoryErrors
+    drift: LoopDrift
+    surface: SurfaceErrors | None
+    seconds: float
+    warnings: tuple[str, ...]
+
+
+def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
+                      options: AlignOptions | None = None,
+                      progress: Progress | None = None) -> SequenceEvaluation:
+    """Align the sequence in `folder` (network hypotheses when a weights file is found,
+    else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
+
+    Raises InputError naming the first data JSON without R, t, or a named weights file
+    that is missing; RegistrationError when nothing aligns.
+    """
+    sequence = read_sequence(Path(folder))
+    check_sequence_ground_truth(sequence)
+    estimator, path = load_network(weights)
+    if estimator is None and weights is not None:
+        raise InputError(f"{path}: no such weights file")
+    options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
+    hypotheses = estimator.hypotheses if estimator is not None else None
+    result = align_sequence(sequence.views, options, hypotheses, progress)
+    name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
+    warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
+    return measure_alignment(sequence, result, name, seed, warnings + result.warnings)
+
+
+def check_sequence_ground_truth(sequence: Sequence) -> None:
+    """InputError naming the first view's data JSON that has no R, t."""
+    for k, view in zip(sequence.view_ids, sequence.views):
+        if not view.has_pose:
+            raise InputError(f"{Path(sequence.folder) / f'data{k}.json'}: has no ground-truth "
+                             "pose ('R' and 't'), which --gt needs")
+
+
+def gt_world_poses(views: list[View]) -> dict[int, np.ndarray]:
+    """view index -> true T_world_from_view (4, 4) = [R | t]^-1."""
+    return {k: invert(make_transform(v.R, v.t)) for k, v in enumerate(views)}
+
+
+def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, seed: int,
+                      warnings: tuple[str, ...] = ()) -> SequenceEvaluation:
+    """Compare an AlignResult of `sequence` (views indexed 0..N-1) with its ground truth."""
+    views, size = sequence.views, result.object_size
+    T_gt = gt_world_poses(views)
+    pairs = tuple(SequencePair(p.source, p.target, p.kind, p.method, p.registered, p.pruned,
+                               _relative_errors(views, p.source, p.target,
+                                                p.T_target_from_source, size))
+                  for p in result.pairs)
+    drift = LoopDrift(_drift(views, result.T_world_chained, size),
+                      _drift(views, result.T_world_from_view, size))
+    surface = None
+    if sequence.mesh_path is not None:
+        A = align_worlds(result.T_world_from_view, T_gt)
+        vertices, faces = read_mesh(sequence.mesh_path)
+        surface = surface_errors(apply(A, result.cloud.points.astype(np.float64)), vertices, faces,
+                                 size, seed)
+    return SequenceEvaluation(
+        folder=str(sequence.folder), n_views=len(views), aligned_views=result.aligned_views,
+        estimator=estimator, world=result.world, loop_closed=result.loop_closed,
+        object_size=size, pairs=pairs,
+        trajectory=trajectory_errors(result.T_world_from_view, T_gt, size),
+        trajectory_chained=trajectory_errors(result.T_world_chained, T_gt, size),
+        drift=drift, surface=surface, seconds=result.times.total, warnings=tuple(warnings))
+
+
+def _relative_errors(views: list[View], source: int, target: int, T_target_from_source: np.ndarray,
+                     size: float) -> PoseErrors:
+    """PoseErrors of an estimated T_target_from_source over the source view's points."""
+    vs, vt = views[source], views[target]
+    T_gt = relative_pose(vs.R, vs.t, vt.R, vt.t)
+    scale = unit_cube_normalisation(vs.points(), vt.points()).scale
+    return pose_errors(T_target_from_source, T_gt, vs.points(), size, scale)
+
+
+def _drift(views: list[View], T_world_from_view: dict[int, np.ndarray], size: float) -> PoseErrors | None:
+    """Errors of T_0_from_last implied by world poses, or None if either view lacks one."""
+    last = len(views) - 1
+    if 0 not in T_world_from_view or last not in T_world_from_view:
+        return None
+    T_0_from_last = invert(T_world_from_view[0]) @ T_world_from_view[last]
+    return _relative_errors(views, last, 0, T_0_from_last, size)
+
+
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3) float64, faces (F, 3) int64) of a triangle mesh file."""
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    if len(mesh.triangles) == 0:
+        raise InputError(f"{path}: not a readable triangle mesh (no triangles)")
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.triangles, np.int64)

@@ -1,0 +1,127 @@
+"""`scanalign align` through the CLI: outputs, and every bad input (exit 2, nothing written)."""
+
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+import trimesh
+from typer.testing import CliRunner
+
+from scanalign.cli.main import app
+from scanalign.geometry.transforms import invert, make_transform, rotation_error_deg
+from scanalign.io.views import write_view
+from scanalign.net.flow2pose import Flow2PoseNet
+from scanalign.net.weights import save_weights
+from tests.register.scenes import cached_turntable
+from tests.train.conftest import TINY_FLOW, TINY_POSE
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("seq")
+    for k, view in enumerate(cached_turntable(8, 45.0)):
+        write_view(folder, k, view)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory):
+    path = tmp_path_factory.mktemp("weights") / "tiny.safetensors"
+    save_weights(Flow2PoseNet(TINY_FLOW, TINY_POSE), path, {"size": "64x48"})
+    return path
+
+
+def _align(*args):
+    return runner.invoke(app, ["align", *map(str, args)])
+
+
+def test_classical_align_writes_cloud_poses_and_preview(sequence, tmp_path):
+    out = tmp_path / "cloud.ply"
+    result = _align(sequence, "-o", out, "--pose", "none", "--poses", tmp_path / "poses.json",
+                    "--preview", tmp_path / "preview.png")
+    assert result.exit_code == 0, result.output
+    assert "aligned 8/8 views" in result.output
+    cloud = o3d.io.read_point_cloud(str(out))
+    assert len(cloud.points) > 1000 and cloud.has_normals()
+    assert len(trimesh.load(out).vertices) == len(cloud.points)
+    poses = json.loads((tmp_path / "poses.json").read_text())
+    assert poses["world"] == "ground-truth frame of view 0"
+    for entry, view in zip(poses["views"], cached_turntable(8, 45.0), strict=True):
+        T_world_from_view = np.array(entry["T_world_from_view"])
+        T_gt = invert(make_transform(view.R, view.t))
+        assert rotation_error_deg(T_world_from_view[:3, :3], T_gt[:3, :3]) < 1.0
+    assert (tmp_path / "preview.png").stat().st_size > 10_000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.ply", "poses.json", "preview.png"]
+
+
+def test_network_weights_are_used_when_given(sequence, tmp_path, tiny_weights):
+    result = _align(sequence, "-o", tmp_path / "c.ply", "--weights", tiny_weights)
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "c.ply").is_file()
+
+
+def _expect_refusal(result, message, tmp_path):
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+
+
+def test_fewer_than_two_views(tmp_path):
+    folder = tmp_path / "one"
+    folder.mkdir()
+    write_view(folder, 0, cached_turntable(8, 45.0)[0])
+    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"), "2 views", tmp_path)
+    assert not (tmp_path / "c.ply").exists()
+
+
+def test_output_folder_missing(sequence, tmp_path):
+    _expect_refusal(_align(sequence, "-o", tmp_path / "nope" / "c.ply", "--pose", "none"),
+                    "does not exist", tmp_path)
+
+
+def test_output_would_overwrite_an_input(sequence):
+    _expect_refusal(_align(sequence, "-o", sequence / "depth0.png", "--pose", "none"),
+                    "must end in .ply", None)
+    target = sequence / "fake.ply"
+    target.write_bytes(b"")
+    try:
+        _expect_refusal(_align(sequence, "-o", target, "--pose", "none"), "overwrite an input", None)
+        assert target.read_bytes() == b""
+    finally:
+        target.unlink()
+
+
+def test_views_of_different_sizes(sequence, tmp_path):
+    import shutil
+    folder = tmp_path / "mixed"
+    shutil.copytree(sequence, folder)
+    write_view(folder, 6, cached_turntable(6, 60.0, width=64, height=48)[0])
+    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"), "differs from view 0",
+                    tmp_path)
+
+
+def test_view_with_too_few_valid_pixels(sequence, tmp_path):
+    import shutil
+    folder = tmp_path / "sparse"
+    shutil.copytree(sequence, folder)
+    view = cached_turntable(8, 45.0)[2]
+    depth = np.zeros_like(view.depth)
+    depth[40, 40:45] = view.depth[view.mask][:5]
+    view.depth = depth
+    write_view(folder, 2, view)
+    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"), "valid", tmp_path)
+    assert not (tmp_path / "c.ply").exists()
+
+
+def test_missing_weights_file(sequence, tmp_path):
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--weights", tmp_path / "no.safetensors"),
+                    "no.safetensors", tmp_path)
+
+
+def test_weights_of_another_kind(sequence, tmp_path):
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not weights at all")
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--weights", bad), "bad.safetensors",
+                    tmp_path)

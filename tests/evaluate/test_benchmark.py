@@ -1,0 +1,41 @@
+"""The benchmark script at toy size: renders, evaluates, writes the table and the command."""
+
+import json
+import math
+
+import pytest
+
+from scanalign.evaluate.benchmark import BenchmarkConfig, command_line, main, parse_args
+
+
+def test_command_line_round_trips(tmp_path):
+    config = BenchmarkConfig(out=tmp_path, pairs=8, ranges=((10.0, 20.0),),
+                             sequences=((4, 90.0, 1),), size=(64, 48), seed=3,
+                             methods=("icp",))
+    args = command_line(config).split()[3:]
+    assert parse_args(args) == config
+
+
+def test_toy_benchmark(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--pairs", "2", "--ranges", "20-40,60-100", "--sequences",
+            "4x90x1", "--size", "64x48", "--workers", "1", "--methods", "icp,sift-ransac"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "python -m scanalign.evaluate.benchmark --out" in printed
+    assert "| icp |" in printed and "| 4x90-00 |" in printed
+    document = json.loads((out / "results.json").read_text())
+    assert len(document["evaluation"]["pairs"]["records"]) == 2
+    assert document["command"] in printed
+    assert (out / "results.md").is_file() and (out / "recall.png").is_file()
+    assert main(argv) == 0   # a second run renders nothing and gives the same figures
+    assert "render: 0/0" in capsys.readouterr().err
+    again = json.loads((out / "results.json").read_text())
+    assert errors(again) == pytest.approx(errors(document), rel=1e-9)
+
+
+def errors(document) -> list:
+    """Every pose error of every pair, inf for a failure (times differ from run to run;
+    Open3D's threaded reductions move the last bits)."""
+    return [math.inf if v is None else v for r in document["evaluation"]["pairs"]["records"]
+            for o in r["outcomes"] for v in o["errors"].values()]

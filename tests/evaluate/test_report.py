@@ -1,0 +1,104 @@
+"""Tables, JSON, markdown and plot: every figure of every table is in the JSON."""
+
+import json
+
+import pytest
+
+from scanalign.evaluate.report import (
+    fmt,
+    pair_tables,
+    report_json,
+    sequence_tables,
+    sequences_table,
+    to_jsonable,
+    to_markdown,
+)
+from scanalign.evaluate.run import recall_panels, write_outputs
+
+
+def json_numbers(value) -> list[float]:
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return []
+    if isinstance(value, (int, float)):
+        return [value]
+    items = value.values() if isinstance(value, dict) else value
+    return [n for item in items for n in json_numbers(item)]
+
+
+def figure_cells(tables) -> list[str]:
+    """Every cell that is a number (labels such as '0->1' or '4/4' are not)."""
+    cells = []
+    for table in tables:
+        for row in table.rows:
+            for cell in row:
+                try:
+                    float(cell)
+                except ValueError:
+                    continue
+                cells.append(cell)
+    return cells
+
+
+def assert_every_figure_in(tables, document):
+    numbers = json_numbers(json.loads(json.dumps(document)))
+    formatted = set()
+    for n in numbers:
+        formatted.update({str(n)} | {f"{n:.{d}f}" for d in range(5)})
+    cells = figure_cells(tables)
+    missing = [c for c in cells if c not in formatted]
+    assert not missing, f"table figures not in the JSON: {missing}"
+    return cells
+
+
+def test_pair_json_has_every_figure(pair_evaluation):
+    tables = pair_tables(pair_evaluation)
+    cells = assert_every_figure_in(tables, report_json("pairs", pair_evaluation, 0))
+    assert len(cells) > 200
+
+
+def test_sequence_json_has_every_figure(sequence_evaluation):
+    tables = [*sequence_tables(sequence_evaluation), sequences_table([sequence_evaluation])]
+    cells = assert_every_figure_in(tables, report_json("sequence", sequence_evaluation, 0))
+    assert len(cells) > 30
+
+
+def test_tables_cover_lights_steps_and_flow(pair_evaluation):
+    titles = [t.title for t in pair_tables(pair_evaluation)]
+    assert titles[0] == "Network flow (EPE px)"
+    assert "Poses, all pairs (3 pairs)" in titles
+    assert "Recall R@2 (%) per step size, all pairs" in titles
+    for light in {r.light for r in pair_evaluation.records}:
+        assert f"Poses, {light} light ({pair_evaluation.group(light).pairs} pairs)" in titles
+
+
+def test_json_document(pair_evaluation):
+    document = json.loads(json.dumps(report_json("pairs", pair_evaluation, 7)))
+    assert document["seed"] == 7 and document["kind"] == "pairs"
+    assert set(document["versions"]) >= {"scanalign", "torch", "open3d", "numpy"}
+    assert "RRE" in document["definitions"]
+
+
+def test_failures_become_null():
+    assert to_jsonable({"a": float("inf"), 1: (float("nan"), 2.5)}) == {"a": None, "1": [None, 2.5]}
+    assert fmt(None, 2) == fmt(float("inf"), 2) == "-" and fmt(0.12345, 3) == "0.123"
+
+
+def test_outputs_written(pair_evaluation, tmp_path):
+    paths = tmp_path / "r.json", tmp_path / "r.md", tmp_path / "r.png"
+    write_outputs(pair_evaluation, 0, *paths)
+    assert json.loads(paths[0].read_text())["evaluation"]["methods"][0] == "net-1step"
+    markdown = paths[1].read_text()
+    assert markdown.startswith(to_markdown(pair_tables(pair_evaluation)))
+    assert "| net-3step+icp |" in markdown and "- RRE:" in markdown
+    assert paths[2].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_recall_panels(pair_evaluation):
+    panels = recall_panels(pair_evaluation)
+    assert list(panels)[0] == "all pairs"
+    assert len(panels["all pairs"]["icp"]) == 3
+
+
+@pytest.mark.parametrize("value, digits, text", [(1.0, 1, "1.0"), (12.3456, 2, "12.35")])
+def test_fmt(value, digits, text):
+    assert fmt(value, digits) == text

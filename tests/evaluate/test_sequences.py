@@ -1,0 +1,54 @@
+"""evaluate_sequence on a tiny rendered turntable: align's result against the truth."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from scanalign.errors import InputError
+from scanalign.evaluate.sequences import evaluate_sequence, gt_world_poses, measure_alignment
+from scanalign.geometry.transforms import axis_angle_to_matrix, invert, make_transform
+from scanalign.io.sequence import read_sequence
+from scanalign.pipeline import align_sequence
+from tests.conftest import sphere_view
+from tests.evaluate.conftest import copy_without_pose
+
+
+def test_aligned_turntable(sequence_evaluation):
+    e = sequence_evaluation
+    assert e.n_views == 4 and e.aligned_views == (0, 1, 2, 3) and e.loop_closed
+    assert [(p.source, p.target, p.kind) for p in e.pairs][:3] == [(0, 1, "odometry"),
+                                                                  (1, 2, "odometry"),
+                                                                  (2, 3, "odometry")]
+    assert all(p.errors.rre_deg < 2.0 for p in e.pairs if p.registered)
+    assert e.trajectory.rotation_rmse_deg < 2.0 and e.trajectory.translation_rmse_pct < 2.0
+    assert e.drift.before is not None and e.drift.after.rre_deg < 2.0
+    assert e.surface.median_pct < 1.0 and e.surface.p90_pct >= e.surface.median_pct
+    assert e.estimator.startswith("network")
+
+
+def test_a_world_off_by_a_rigid_motion_is_aligned_first(turntable):
+    """The fused cloud and poses in another world frame give the same figures."""
+    sequence = read_sequence(turntable)
+    result = align_sequence(sequence.views)
+    A = make_transform(axis_angle_to_matrix(np.array([0.3, 1.0, 0.2]), 0.8), [0.5, -0.2, 1.0])
+    cloud = dataclasses.replace(result.cloud, points=result.cloud.points @ A[:3, :3].T + A[:3, 3])
+    moved = dataclasses.replace(result, cloud=cloud, T_world_from_view={
+        k: A @ T for k, T in result.T_world_from_view.items()})
+    base = measure_alignment(sequence, result, "x", 0)
+    other = measure_alignment(sequence, moved, "x", 0)
+    assert other.trajectory.rotation_rmse_deg == pytest.approx(base.trajectory.rotation_rmse_deg, abs=1e-3)
+    assert other.surface.median == pytest.approx(base.surface.median, rel=1e-2, abs=1e-5)
+
+
+def test_gt_world_poses_follow_the_format():
+    R = axis_angle_to_matrix(np.array([0, 0, 1.0]), 0.5)
+    view = dataclasses.replace(sphere_view(), R=R, t=np.array([1.0, 2, 3]))
+    T = gt_world_poses([view])[0]
+    assert T == pytest.approx(invert(make_transform(R, [1.0, 2, 3])))
+
+
+def test_missing_ground_truth_names_the_file(turntable, tmp_path):
+    folder = copy_without_pose(turntable, tmp_path / "seq", 2)
+    with pytest.raises(InputError, match=r"seq/data2.json: has no ground-truth pose"):
+        evaluate_sequence(folder)
