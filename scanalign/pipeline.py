@@ -8,7 +8,6 @@ through a callback `progress(stage, done, total, status)`.
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from scanalign.graph import (
     closes_loop,
     optimise,
 )
+from scanalign.io.outputs import check_output_paths
 from scanalign.io.png import write_png
 from scanalign.io.pointcloud import write_mesh, write_point_cloud, write_pose_graph, write_poses
 from scanalign.preview import preview_image
@@ -369,20 +369,7 @@ class AlignOutputs:
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
     """InputError (before any heavy work) for an output whose folder is missing or not
     writable, that would overwrite an input file, or that is named twice."""
-    paths = outputs.paths()
-    resolved_inputs = {Path(p).resolve() for p in inputs}
-    for path in paths:
-        folder = path.resolve().parent
-        if not folder.is_dir():
-            raise InputError(f"{path}: folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise InputError(f"{path}: folder {folder} is not writable")
-        if path.resolve() in resolved_inputs:
-            raise InputError(f"{path}: would overwrite an input file")
-        if path.is_dir():
-            raise InputError(f"{path}: is a folder")
-    if len({p.resolve() for p in paths}) < len(paths):
-        raise InputError("the same output path is given twice")
+    check_output_paths(outputs.paths(), inputs)
 
 
 def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutputs) -> None:

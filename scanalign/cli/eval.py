@@ -37,7 +37,8 @@ def eval_command(
     mesh for a sequence."""
     from rich.table import Table as RichTable
 
-    from scanalign.evaluate.run import check_output_paths, evaluate_path, tables, write_outputs
+    from scanalign.evaluate.run import evaluate_path, tables, write_outputs
+    from scanalign.io.outputs import check_output_paths
 
     if not gt:
         raise InputError("eval compares with the ground truth: pass --gt")

@@ -3,7 +3,6 @@ and a sequence apart, evaluate it, and write the JSON / markdown / plot outputs.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -47,22 +46,6 @@ def tables(evaluation: Evaluation) -> list[Table]:
     if isinstance(evaluation, PairEvaluation):
         return pair_tables(evaluation)
     return sequence_tables(evaluation)
-
-
-def check_output_paths(paths: Sequence[Path | None]) -> None:
-    """InputError (before any work) for an output whose folder is missing or not writable,
-    that is a folder, or that is named twice."""
-    given = [Path(p) for p in paths if p is not None]
-    for path in given:
-        folder = path.resolve().parent
-        if not folder.is_dir():
-            raise InputError(f"{path}: folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise InputError(f"{path}: folder {folder} is not writable")
-        if path.is_dir():
-            raise InputError(f"{path}: is a folder")
-    if len({p.resolve() for p in given}) < len(given):
-        raise InputError("the same output path is given twice")
 
 
 def write_outputs(evaluation: Evaluation, seed: int, json_path: Path | None = None,

@@ -43,7 +43,7 @@ def read_intrinsic(path: Path) -> tuple[np.ndarray, int, int]:
     except json.JSONDecodeError as err:
         raise InputError(f"{path}: not valid JSON ({err})") from None
     except (KeyError, TypeError, ValueError):
-        raise InputError(f"{path}: expected 'width', 'height' and 9 'intrinsic_matrix' values")
+        raise InputError(f"{path}: expected 'width', 'height' and 9 'intrinsic_matrix' values") from None
     if not np.all(np.isfinite(K)) or abs(np.linalg.det(K)) < 1e-12:
         raise InputError(f"{path}: intrinsic matrix is singular or not finite")
     return K, width, height
