@@ -7,7 +7,6 @@ PoseErrors and time. `summary.summarise` turns the records into the tables' figu
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +32,7 @@ from scanalign.evaluate.metrics import (
 )
 from scanalign.evaluate.summary import GroupSummary, summarise
 from scanalign.geometry.transforms import relative_pose, rotation_angle_deg
-from scanalign.io.dataset import MANIFEST, SPLITS, list_scenes, read_manifest
+from scanalign.io.dataset import SPLITS, list_scenes, scene_info
 from scanalign.io.pairs import read_pair
 from scanalign.io.views import read_view_meta
 from scanalign.preprocess import unit_cube_normalisation
@@ -207,25 +206,6 @@ def _network_flow(pair: PairScene, context: PairContext) -> FlowErrors | None:
     dense = pair.flowdense01
     return flow_errors(estimate.flow01, pair.flow01.flow, pair.flow01.valid,
                        None if dense is None else dense.flow, None if dense is None else dense.valid)
-
-
-def scene_info(folder: Path) -> dict[str, str]:
-    """{'object', 'light'} of a pair scene: its scene.json (written by synth), else the
-    light of its split in the dataset's dataset.json, else 'unknown'."""
-    info = {"object": "unknown", "light": "unknown"}
-    path = Path(folder) / "scene.json"
-    if path.is_file():
-        try:
-            scene = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise InputError(f"{path}: not valid JSON") from None
-        info.update({k: str(scene[key]) for k, key in (("object", "object"), ("light", "light_mode"))
-                     if key in scene})
-    if info["light"] == "unknown" and (folder.parent.parent / MANIFEST).is_file():
-        split = read_manifest(folder.parent.parent).get("splits", {}).get(folder.parent.name, {})
-        if split.get("light") in ("consistent", "inconsistent"):
-            info["light"] = split["light"]
-    return info
 
 
 def rotation_errors(evaluation: PairEvaluation, light: str = "all") -> dict[str, np.ndarray]:

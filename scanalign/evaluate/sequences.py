@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 
 from scanalign.errors import InputError
 from scanalign.evaluate.methods import load_network
@@ -27,6 +26,7 @@ from scanalign.evaluate.sequence_metrics import (
     trajectory_errors,
 )
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
+from scanalign.io.pointcloud import read_mesh
 from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
@@ -165,9 +165,3 @@ def _drift(views: list[View], T_world_from_view: dict[int, np.ndarray], size: fl
     return _relative_errors(views, last, 0, T_0_from_last, size)
 
 
-def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (V, 3) float64, faces (F, 3) int64) of a triangle mesh file."""
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles) == 0:
-        raise InputError(f"{path}: not a readable triangle mesh (no triangles)")
-    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.triangles, np.int64)

@@ -46,3 +46,22 @@ def write_manifest(root: Path, manifest: dict) -> None:
 def is_dataset(root: Path) -> bool:
     root = Path(root)
     return (root / MANIFEST).is_file() or any((root / s).is_dir() for s in SPLITS)
+
+
+def scene_info(folder: Path) -> dict[str, str]:
+    """{'object', 'light'} of a pair scene: its scene.json (written by synth), else the
+    light of its split in the dataset's dataset.json, else 'unknown'."""
+    info = {"object": "unknown", "light": "unknown"}
+    path = Path(folder) / "scene.json"
+    if path.is_file():
+        try:
+            scene = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{path}: not valid JSON") from None
+        info.update({k: str(scene[key]) for k, key in (("object", "object"), ("light", "light_mode"))
+                     if key in scene})
+    if info["light"] == "unknown" and (folder.parent.parent / MANIFEST).is_file():
+        split = read_manifest(folder.parent.parent).get("splits", {}).get(folder.parent.name, {})
+        if split.get("light") in ("consistent", "inconsistent"):
+            info["light"] = split["light"]
+    return info

@@ -80,3 +80,11 @@ def _jsonable(value):
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices (V, 3) float64, faces (F, 3) int64) of a triangle mesh file."""
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    if len(mesh.triangles) == 0:
+        raise InputError(f"{path}: not a readable triangle mesh (no triangles)")
+    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.triangles, np.int64)

@@ -11,8 +11,9 @@ import pytest
 
 from scanalign.errors import InputError
 from scanalign.evaluate.methods import METHOD_NAMES, Method
-from scanalign.evaluate.pairs import evaluate_pair, evaluate_pairs, scene_info
+from scanalign.evaluate.pairs import evaluate_pair, evaluate_pairs
 from scanalign.evaluate.summary import summarise
+from scanalign.io.dataset import scene_info
 from scanalign.io.pairs import read_pair
 from tests.evaluate.conftest import copy_without_pose
 
