@@ -25,7 +25,7 @@ def train_command(
     out: Annotated[Path, typer.Option(help="Run folder: checkpoints, weights, metrics.jsonl.")]
     = DEFAULT_RUN,
     render: Annotated[bool, typer.Option(help="Render the dataset first when it is missing.")] = True,
-    steps: Annotated[int, typer.Option(help="Optimizer steps.")] = 6000,
+    steps: Annotated[int, typer.Option(help="Optimizer steps.")] = 4500,
     batch_size: Annotated[int, typer.Option(help="Pairs per step (per process).")] = 8,
     size: Annotated[str, typer.Option(help="Network resolution WIDTHxHEIGHT.")] = "160x128",
     lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine decay).")] = 3e-4,

@@ -27,6 +27,7 @@ from scanalign.evaluate.pairs import PairEvaluation, evaluate_scenes
 from scanalign.evaluate.plot import plot_recall
 from scanalign.evaluate.report import (
     pair_tables,
+    pipelines_table,
     report_json,
     sequences_table,
     to_markdown,
@@ -122,6 +123,7 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
     sequences = []
     for i, (folder, *_) in enumerate(sequence_folders(config)):
         sequences.append(evaluate_sequence(folder, config.weights, config.seed))
+        sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
     return BenchmarkResult(pairs, tuple(sequences), middle - start, time.perf_counter() - middle)
@@ -148,7 +150,7 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
               f"{result.pairs.weights or 'none'}).\n\nReproduce: `{command_line(config)}`\n")
     tables = [*pair_tables(result.pairs)]
     if result.sequences:
-        tables.append(sequences_table(result.sequences))
+        tables += [pipelines_table(result.sequences), sequences_table(result.sequences)]
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
         "benchmark", result, config.seed, command=command_line(config)))

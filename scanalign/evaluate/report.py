@@ -136,17 +136,41 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
     rows = []
     for e in evaluations:
         s = e.surface
-        rows.append((Path(e.folder).name, f"{len(e.aligned_views)}/{e.n_views}",
+        rows.append((Path(e.folder).name, e.estimator.split(" (")[0].split(":")[0],
+                     f"{len(e.aligned_views)}/{e.n_views}",
                      "yes" if e.loop_closed else "no", fmt(e.trajectory.rotation_rmse_deg, 2),
                      fmt(e.trajectory.translation_rmse_pct, 2),
                      fmt(e.drift.before and e.drift.before.rre_deg, 2),
                      fmt(e.drift.after and e.drift.after.rre_deg, 2),
                      fmt(s and s.median_pct, 2), fmt(s and s.p90_pct, 2), fmt(s and s.chamfer_pct, 2),
                      fmt(e.seconds, 1)))
-    columns = ("sequence", "aligned", "loop", "ATE rot deg", "ATE trans %", "drift before deg",
+    columns = ("sequence", "pipeline", "aligned", "loop", "ATE rot deg", "ATE trans %", "drift before deg",
                "drift after deg", "mesh median %", "mesh p90 %", "Chamfer %", "s")
     return Table("Turntable sequences (align)", columns, tuple(rows),
                  "% of the object size; drift: RRE of the last view's pose relative to view 0")
+
+
+def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0) -> Table:
+    """Per turntable step and pipeline (network or classical), over the sequences: views
+    within `within_deg` of the ground truth, sequences with every view within it, the
+    median view rotation error and the median time of `align`."""
+    groups: dict[tuple[float, str], list[SequenceEvaluation]] = {}
+    for e in evaluations:
+        groups.setdefault((round(360.0 / e.n_views, 1), e.estimator), []).append(e)
+    rows = []
+    for (step, name), group in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1])):
+        errors = [e.trajectory.per_view_deg.get(k, float("inf")) for e in group for k in range(e.n_views)]
+        within = sum(err < within_deg for err in errors)
+        all_within = sum(all(e.trajectory.per_view_deg.get(k, float("inf")) < within_deg
+                             for k in range(e.n_views)) for e in group)
+        rows.append((f"{step:g}", name, str(len(group)), f"{within}/{len(errors)}",
+                     f"{all_within}/{len(group)}", fmt(float(np.median(errors)), 2),
+                     fmt(float(np.median([e.seconds for e in group])), 1)))
+    columns = ("step deg", "pipeline", "sequences", f"views < {within_deg:g} deg",
+               f"sequences all < {within_deg:g} deg", "median view error deg", "median s")
+    return Table("Turntable sequences: scanalign against the classical pipeline", columns, tuple(rows),
+                 "view error: orientation error of a view's world pose after aligning the world "
+                 "frames; a view left unaligned counts as infinite")
 
 
 def to_markdown(tables: Sequence[Table]) -> str:

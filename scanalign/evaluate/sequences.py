@@ -34,6 +34,7 @@ from scanalign.register import GlobalOptions, RegisterOptions
 from scanalign.scan import View
 
 Progress = Callable[[str, int, int, str], None]
+CLASSICAL = "classical: FPFH + RANSAC, ICP, pose graph"
 
 
 @dataclass(frozen=True)
@@ -88,19 +89,25 @@ class SequenceEvaluation:
 
 def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       options: AlignOptions | None = None,
-                      progress: Progress | None = None) -> SequenceEvaluation:
+                      progress: Progress | None = None,
+                      classical: bool = False) -> SequenceEvaluation:
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
+    classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
+    pair, coarse-to-fine ICP, the pose graph with the loop edge (no network).
 
     Raises InputError naming the first data JSON without R, t, or a named weights file
     that is missing; RegistrationError when nothing aligns.
     """
     sequence = read_sequence(Path(folder))
     check_sequence_ground_truth(sequence)
+    options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
+    if classical:
+        result = align_sequence(sequence.views, options, lambda view0, view1: [], progress)
+        return measure_alignment(sequence, result, CLASSICAL, seed, result.warnings)
     estimator, path = load_network(weights)
     if estimator is None and weights is not None:
         raise InputError(f"{path}: no such weights file")
-    options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     hypotheses = estimator.hypotheses if estimator is not None else None
     result = align_sequence(sequence.views, options, hypotheses, progress)
     name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"

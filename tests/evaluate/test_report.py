@@ -7,6 +7,7 @@ import pytest
 from scanalign.evaluate.report import (
     fmt,
     pair_tables,
+    pipelines_table,
     report_json,
     sequence_tables,
     sequences_table,
@@ -102,3 +103,20 @@ def test_recall_panels(pair_evaluation):
 @pytest.mark.parametrize("value, digits, text", [(1.0, 1, "1.0"), (12.3456, 2, "12.35")])
 def test_fmt(value, digits, text):
     assert fmt(value, digits) == text
+
+
+def test_pipelines_table_counts_views_within_one_degree(sequence_evaluation):
+    import dataclasses
+
+    n = sequence_evaluation.n_views
+    good = dataclasses.replace(sequence_evaluation, trajectory=dataclasses.replace(
+        sequence_evaluation.trajectory, per_view_deg={k: 0.5 for k in range(n)}), estimator="network")
+    # The classical run lost view 1 and has view 2 off by 3 degrees.
+    errors = {k: 0.5 for k in range(n) if k != 1} | {2: 3.0}
+    bad = dataclasses.replace(sequence_evaluation, trajectory=dataclasses.replace(
+        sequence_evaluation.trajectory, per_view_deg=errors), estimator="classical")
+    table = pipelines_table([good, bad])
+    rows = {row[1]: row for row in table.rows}
+    assert rows["network"][3] == f"{n}/{n}" and rows["network"][4] == "1/1"
+    assert rows["classical"][3] == f"{n - 2}/{n}" and rows["classical"][4] == "0/1"
+    assert rows["network"][0] == f"{360 / n:g}"

@@ -1,0 +1,18 @@
+from scanalign.train.card import build_card, wall_time_s
+from scanalign.train.loop import train
+from tests.train.conftest import tiny_config
+
+
+def test_wall_time_adds_the_segments_of_a_resumed_run():
+    records = [{"elapsed_s": 1.0}, {"elapsed_s": 5.0}, {"validation": {}}, {"elapsed_s": 2.0},
+               {"elapsed_s": 3.5}]
+    assert wall_time_s(records) == 8.5
+
+
+def test_card_is_built_from_the_run_files(tiny_dataset, tmp_path):
+    run = train(tiny_config(tiny_dataset, tmp_path / "run", steps=2, val_every=2))
+    card = build_card(run, ["scanalign train --steps 2"])
+    assert card["steps_trained"] == 2 and card["best_step"] == 2
+    assert card["dataset"]["generator"] == "scanalign.synth"
+    assert set(card["validation_at_best_step"]) >= {"epe", "ae_3step", "rot_procrustes"}
+    assert len(card["sha256"]) == 64 and card["network_size"] == "64x48"
