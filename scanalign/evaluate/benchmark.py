@@ -47,9 +47,9 @@ class BenchmarkConfig:
     rendering; weights: None = the default weights; methods: None = all."""
 
     out: Path = Path("data/benchmark")
-    pairs: int = 400
-    ranges: tuple[tuple[float, float], ...] = ((30.0, 60.0), (60.0, 100.0))
-    sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 3), (4, 90.0, 3))
+    pairs: int = 240
+    ranges: tuple[tuple[float, float], ...] = ((10.0, 30.0), (30.0, 60.0), (60.0, 100.0))
+    sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 5), (4, 90.0, 5))
     size: tuple[int, int] = (160, 128)
     seed: int = 0
     workers: int = 2

@@ -2,8 +2,10 @@
 own files (config.json, metrics.jsonl, the dataset's dataset.json), never typed by hand.
 
     python -m scanalign.train.card RUN OUT --command "scanalign train ..." [--command ...]
+        [--benchmark results.md]
 
-copies RUN/best.safetensors to OUT/flow2pose.safetensors and writes OUT/card.json.
+copies RUN/best.safetensors to OUT/flow2pose.safetensors and writes OUT/card.json and
+OUT/README.md (the card for people, with the benchmark's results appended).
 """
 
 from __future__ import annotations
@@ -63,17 +65,55 @@ def build_card(run: Path, commands: list[str]) -> dict:
     }
 
 
+def card_markdown(card: dict, benchmark: str = "") -> str:
+    """The card as a README: how the weights were made and what they measured."""
+    dataset, cfg, val = card["dataset"], card["train_config"], card["validation_at_best_step"]
+    splits = dataset.get("splits", {})
+    counts = ", ".join(f"{name}: {split.get('count')} pairs" for name, split in splits.items())
+    train_split = {k: v for k, v in splits.get("train", {}).items() if k != "objects"}
+    lines = [
+        "# Shipped weights: `flow2pose.safetensors`", "",
+        f"Trained by scanalign {card['scanalign_version']}'s own `scanalign train` on data rendered "
+        "by its own `scanalign synth`. sha256 `" + card["sha256"] + "`.", "",
+        "## How they were made", "", "```", *card["commands"], "```", "",
+        f"- data: {counts}; train split `{json.dumps(train_split)}`",
+        f"- network resolution {card['network_size']}, batch {cfg['batch_size']}, peak lr {cfg['lr']}, "
+        f"seed {cfg['seed']}, flow detached from the pose losses for the first "
+        f"{int(cfg['detach_fraction'] * 100)} % of the steps",
+        f"- steps trained: {card['steps_trained']}; these weights are the best validation at step "
+        f"{card['best_step']} (lowest 3 Step AE on {cfg['val_pairs']} test pairs of unseen objects)",
+        f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "
+        f"({card['machine']['platform']}, torch {card['machine']['torch']}), no GPU", "",
+        "## Validation at the best step (test split, unseen objects, network resolution)", "",
+        "| figure | value |", "| --- | --- |",
+        *[f"| {k} | {v} |" for k, v in val.items()], "",
+        "EPE in pixels at the network resolution; AE and translation in the unit-cube space; "
+        "rotation errors in degrees; all for T_1_from_0 before any ICP.", "",
+        "## Validation curve", "", "| step | EPE | AE 3step | rot 3step | rot procrustes |",
+        "| --- | --- | --- | --- | --- |",
+        *[f"| {r['step']} | {r['epe']} | {r['ae_3step']} | {r['rot_3step']} | {r['rot_procrustes']} |"
+          for r in card["validation_curve"]],
+    ]
+    if benchmark:
+        lines += ["", "## Benchmark with these weights", "", benchmark.strip()]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
     parser.add_argument("out", type=Path)
     parser.add_argument("--command", action="append", default=[], help="a command that made it")
+    parser.add_argument("--benchmark", type=Path, default=None, help="results.md of the benchmark")
     args = parser.parse_args()
     card = build_card(args.run, args.command)
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / WEIGHTS_NAME) as tmp:
         shutil.copyfile(args.run / "best.safetensors", tmp)
     write_json(args.out / "card.json", card)
+    benchmark = args.benchmark.read_text() if args.benchmark is not None else ""
+    with atomic_path(args.out / "README.md") as tmp:
+        tmp.write_text(card_markdown(card, benchmark))
     print(json.dumps({k: card[k] for k in ("best_step", "steps_trained", "wall_time_s")}))
 
 

@@ -1,4 +1,4 @@
-from scanalign.train.card import build_card, wall_time_s
+from scanalign.train.card import build_card, card_markdown, wall_time_s
 from scanalign.train.loop import train
 from tests.train.conftest import tiny_config
 
@@ -16,3 +16,5 @@ def test_card_is_built_from_the_run_files(tiny_dataset, tmp_path):
     assert card["dataset"]["generator"] == "scanalign.synth"
     assert set(card["validation_at_best_step"]) >= {"epe", "ae_3step", "rot_procrustes"}
     assert len(card["sha256"]) == 64 and card["network_size"] == "64x48"
+    text = card_markdown(card, "| a | b |")
+    assert "scanalign train --steps 2" in text and card["sha256"] in text and text.endswith("| a | b |\n")
