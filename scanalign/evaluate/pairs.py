@@ -179,8 +179,8 @@ def evaluate_pair(pair: PairScene, methods: Sequence[Method],
     v0, v1 = pair.view0, pair.view1
     T_gt = relative_pose(v0.R, v0.t, v1.R, v1.t)
     context = PairContext(v0, v1, estimator, seed)
-    # AE over the view-0 points with a ground-truth correspondence (all, without flow).
-    valid = pair.flow01.valid if pair.flow01 is not None else v0.mask
+    # AE over the view-0 points with a ground-truth correspondence (all, without any).
+    valid = pair.flow01.valid if pair.flow01 is not None and pair.flow01.valid.any() else v0.mask
     points0 = v0.vertices()[valid]
     scale = unit_cube_normalisation(v0.points(), v1.points()).scale
     outcomes = []

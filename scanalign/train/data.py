@@ -43,6 +43,9 @@ def pair_to_sample(pair: PairScene, size: tuple[int, int]) -> dict[str, torch.Te
     v0, v1 = pair.view0, pair.view1
     if not (v0.has_pose and v1.has_pose):
         raise InputError("pair scene lacks R/t ground truth in its data JSON")
+    if pair.flow01 is None:
+        # Without it the flow and alignment losses of the sample would silently be 0.
+        raise InputError("pair scene lacks its ground-truth flow (flow0.png)")
     net = prepare_pair(v0, v1, size)
     T_norm = net.normalisation.pose_to_normalised(relative_pose(v0.R, v0.t, v1.R, v1.t))
     shape = (size[1], size[0])

@@ -31,10 +31,11 @@ def validate(model, dataset, batch_size: int, device: torch.device) -> dict[str,
     """Means over the dataset: epe, and ae_/rot_/trans_ for each pose method."""
     model.eval()
     sums: dict[str, float] = {}
-    count = 0
+    counts: dict[str, int] = {}
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
         batch = {key: value.to(device) for key, value in batch.items()}
-        out = model(**network_inputs(batch, device))
+        # backward_flow: Procrustes weighted as `align` weights it (forward-backward check).
+        out = model(**network_inputs(batch, device), backward_flow=True)
         per_sample = {"epe": endpoint_error(out.flow, batch["flow01"], batch["valid01"])}
         for method in POSE_METHODS:
             pose, name = getattr(out, method), SHORT_NAMES[method]
@@ -43,6 +44,8 @@ def validate(model, dataset, batch_size: int, device: torch.device) -> dict[str,
             per_sample[f"rot_{name}"] = rotation_error_deg(pose.R, batch["R_gt"])
             per_sample[f"trans_{name}"] = translation_error(pose.t, batch["t_gt"])
         for key, values in per_sample.items():
-            sums[key] = sums.get(key, 0.0) + float(torch.nan_to_num(values, nan=0.0).sum())
-        count += batch["image0"].shape[0]
-    return {key: round(value / max(count, 1), 5) for key, value in sums.items()}
+            # A sample without a valid correspondence has no error (NaN): left out, not 0.
+            finite = values[torch.isfinite(values)]
+            sums[key] = sums.get(key, 0.0) + float(finite.sum())
+            counts[key] = counts.get(key, 0) + finite.numel()
+    return {key: round(value / max(counts[key], 1), 5) for key, value in sums.items()}

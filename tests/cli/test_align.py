@@ -1,5 +1,6 @@
 """`scanalign align` through the CLI: outputs, and every bad input (exit 2, nothing written)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -109,8 +110,8 @@ def test_view_with_too_few_valid_pixels(sequence, tmp_path):
     view = cached_turntable(8, 45.0)[2]
     depth = np.zeros_like(view.depth)
     depth[40, 40:45] = view.depth[view.mask][:5]
-    view.depth = depth
-    write_view(folder, 2, view)
+    # A copy: the cached views are shared with other tests.
+    write_view(folder, 2, dataclasses.replace(view, depth=depth))
     _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"), "valid", tmp_path)
     assert not (tmp_path / "c.ply").exists()
 
