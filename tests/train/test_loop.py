@@ -104,3 +104,14 @@ def test_two_process_gloo_training_runs(tiny_dataset, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     assert sorted(_losses(run)) == [1, 2]
     assert (run / "last.safetensors").is_file()
+
+
+def test_a_scene_without_flow_is_refused(tiny_dataset, tmp_path):
+    import shutil
+
+    from scanalign.train.data import PairDataset
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    (data / "train" / "00001" / "flow0.png").unlink()
+    with pytest.raises(InputError, match="00001.*flow0.png"):
+        PairDataset(data, "train", (64, 48))[1]
