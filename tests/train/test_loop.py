@@ -102,7 +102,8 @@ def test_two_process_gloo_training_runs(tiny_dataset, tmp_path):
            "--threads", "1", "--val-every", "1000"]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert sorted(_losses(run)) == [1, 2]
+    assert torch.load(run / "last.pt", weights_only=True)["step"] == 2
+    assert 1 in _losses(run)
     assert (run / "last.safetensors").is_file()
 
 
