@@ -9,13 +9,15 @@ aligned by `sequence_metrics.align_worlds` (rigid fit of the camera centres).
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from scanalign.errors import InputError
+from scanalign.errors import InputError, RegistrationError
 from scanalign.evaluate.methods import load_network
 from scanalign.evaluate.metrics import PoseErrors, pose_errors
 from scanalign.evaluate.sequence_metrics import (
@@ -30,7 +32,7 @@ from scanalign.io.pointcloud import read_mesh
 from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
-from scanalign.register import GlobalOptions, RegisterOptions
+from scanalign.register import GlobalOptions, RegisterOptions, object_size
 from scanalign.scan import View
 
 Progress = Callable[[str, int, int, str], None]
@@ -103,15 +105,20 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     check_sequence_ground_truth(sequence)
     options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     if classical:
-        result = align_sequence(sequence.views, options, lambda view0, view1: [], progress)
-        return measure_alignment(sequence, result, CLASSICAL, seed, result.warnings)
-    estimator, path = load_network(weights)
-    if estimator is None and weights is not None:
-        raise InputError(f"{path}: no such weights file")
-    hypotheses = estimator.hypotheses if estimator is not None else None
-    result = align_sequence(sequence.views, options, hypotheses, progress)
-    name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
-    warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
+        hypotheses, name, warnings = (lambda view0, view1: []), CLASSICAL, ()
+    else:
+        estimator, path = load_network(weights)
+        if estimator is None and weights is not None:
+            raise InputError(f"{path}: no such weights file")
+        hypotheses = estimator.hypotheses if estimator is not None else None
+        name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
+        warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
+    started = time.perf_counter()
+    try:
+        result = align_sequence(sequence.views, options, hypotheses, progress)
+    except RegistrationError as err:
+        # A sequence that does not align is a measured failure, not the end of a benchmark.
+        return failed_alignment(sequence, name, time.perf_counter() - started, warnings + (str(err),))
     return measure_alignment(sequence, result, name, seed, warnings + result.warnings)
 
 
@@ -126,6 +133,19 @@ def check_sequence_ground_truth(sequence: Sequence) -> None:
 def gt_world_poses(views: list[View]) -> dict[int, np.ndarray]:
     """view index -> true T_world_from_view (4, 4) = [R | t]^-1."""
     return {k: invert(make_transform(v.R, v.t)) for k, v in enumerate(views)}
+
+
+def failed_alignment(sequence: Sequence, estimator: str, seconds: float,
+                     warnings: tuple[str, ...]) -> SequenceEvaluation:
+    """The evaluation of a sequence of which `align` aligned nothing: every view's error
+    is infinite."""
+    nothing = TrajectoryErrors(math.inf, math.inf, math.inf, 0, {})
+    return SequenceEvaluation(
+        folder=str(sequence.folder), n_views=len(sequence.views), aligned_views=(),
+        estimator=estimator, world="none", loop_closed=False,
+        object_size=object_size(sequence.views[0].points()), pairs=(),
+        trajectory=nothing, trajectory_chained=nothing, drift=LoopDrift(None, None), surface=None,
+        seconds=seconds, warnings=warnings)
 
 
 def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, seed: int,

@@ -52,3 +52,19 @@ def test_missing_ground_truth_names_the_file(turntable, tmp_path):
     folder = copy_without_pose(turntable, tmp_path / "seq", 2)
     with pytest.raises(InputError, match=r"seq/data2.json: has no ground-truth pose"):
         evaluate_sequence(folder)
+
+
+def test_a_sequence_that_does_not_align_is_a_counted_failure(turntable, monkeypatch):
+    import scanalign.evaluate.sequences as sequences
+    from scanalign.errors import RegistrationError
+    from scanalign.evaluate.report import pipelines_table, sequences_table
+
+    def nothing_aligns(*args, **kwargs):
+        raise RegistrationError("no pair of views could be registered")
+
+    monkeypatch.setattr(sequences, "align_sequence", nothing_aligns)
+    failed = sequences.evaluate_sequence(turntable, classical=True)
+    assert failed.aligned_views == () and "no pair of views" in failed.warnings[-1]
+    row = pipelines_table([failed]).rows[0]
+    assert row[3] == f"0/{failed.n_views}" and row[4] == "0/1"
+    assert sequences_table([failed]).rows[0][2] == f"0/{failed.n_views}"
