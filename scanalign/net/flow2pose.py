@@ -13,6 +13,10 @@ from scanalign.net.invnet import InvNet, InvNetOutput
 from scanalign.net.pose import Pose, PoseHeads
 from scanalign.net.procrustes import forward_backward_weights, pose_from_maps
 
+# The user-facing name of each pose in Flow2PoseOutput -> its attribute.
+POSE_OUTPUTS = {"1step": "one_step", "2step": "two_step", "3step": "three_step",
+                "procrustes": "procrustes"}
+
 
 @dataclass
 class Flow2PoseOutput:

@@ -12,6 +12,7 @@ import torch
 
 from scanalign.errors import InputError
 from scanalign.geometry.transforms import make_transform
+from scanalign.net.flow2pose import POSE_OUTPUTS
 from scanalign.net.weights import load_weights, read_metadata
 from scanalign.preprocess import flow_to_full, prepare_pair
 from scanalign.register.pair import PoseHypothesis
@@ -19,8 +20,6 @@ from scanalign.scan import View
 
 WEIGHTS_ENV = "SCANALIGN_WEIGHTS"
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights_train" / "flow2pose.safetensors"
-POSE_METHODS = {"3step": "three_step", "procrustes": "procrustes", "1step": "one_step",
-                "2step": "two_step"}
 
 
 def default_weights() -> Path:
@@ -59,7 +58,7 @@ class NetworkPoseEstimator:
             both, (pair.image, pair.normals, pair.vertices, pair.mask))
         out = self.model(i0, i1, n0, n1, v0, v1, m0, m1, backward_flow=True)
         poses = {}
-        for name, attr in POSE_METHODS.items():
+        for name, attr in POSE_OUTPUTS.items():
             pose = getattr(out, attr)
             T_norm = make_transform(pose.R[0].double().cpu().numpy(), pose.t[0].double().cpu().numpy())
             poses[name] = pair.normalisation.pose_to_raw(T_norm)

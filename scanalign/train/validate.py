@@ -11,12 +11,9 @@ from scanalign.evaluate.metrics import (
     rotation_error_deg,
     translation_error,
 )
+from scanalign.net.flow2pose import POSE_OUTPUTS
 from scanalign.net.losses import LossTarget
 from scanalign.train.data import network_inputs
-
-POSE_METHODS = ("one_step", "two_step", "three_step", "procrustes")
-SHORT_NAMES = {"one_step": "1step", "two_step": "2step", "three_step": "3step",
-               "procrustes": "procrustes"}
 
 
 def loss_target(batch: dict[str, torch.Tensor]) -> LossTarget:
@@ -37,8 +34,8 @@ def validate(model, dataset, batch_size: int, device: torch.device) -> dict[str,
         # backward_flow: Procrustes weighted as `align` weights it (forward-backward check).
         out = model(**network_inputs(batch, device), backward_flow=True)
         per_sample = {"epe": endpoint_error(out.flow, batch["flow01"], batch["valid01"])}
-        for method in POSE_METHODS:
-            pose, name = getattr(out, method), SHORT_NAMES[method]
+        for name, attr in POSE_OUTPUTS.items():
+            pose = getattr(out, attr)
             per_sample[f"ae_{name}"] = alignment_error(pose.R, pose.t, batch["R_gt"], batch["t_gt"],
                                                        batch["vertices0"], batch["valid01"])
             per_sample[f"rot_{name}"] = rotation_error_deg(pose.R, batch["R_gt"])

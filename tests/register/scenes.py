@@ -98,6 +98,15 @@ def cached_turntable(n_views: int, step_deg: float, width: int = 96, height: int
     return tuple(turntable(n_views, step_deg, width, height, start_deg))
 
 
+def cloud_pair(step_deg: float, start_deg: float = 0.0):
+    """(view0, view1, source cloud, target cloud at the source's size) of one turntable step."""
+    from scanalign.register import ScanCloud
+
+    view0, view1 = cached_turntable(2, step_deg, start_deg=start_deg)
+    source = ScanCloud.from_view(view0)
+    return view0, view1, source, ScanCloud.from_view(view1, source.size)
+
+
 def perturbed(T_1_from_0: np.ndarray, view0: View, angle_deg: float,
               axis=(1.0, 1.0, 0.0), shift: float = 0.0) -> np.ndarray:
     """T_1_from_0 rotated by `angle_deg` about an axis through the object's centre (in the

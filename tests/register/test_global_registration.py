@@ -4,18 +4,15 @@ import numpy as np
 import pytest
 
 from scanalign.geometry.transforms import random_rotation
-from scanalign.register.cloud import ScanCloud
 from scanalign.register.global_registration import fpfh_ransac, kabsch, ransac
 from scanalign.register.icp import refine_icp
 from scanalign.register.options import GlobalOptions, IcpOptions
-from tests.register.scenes import cached_turntable, gt_T_1_from_0, pose_errors
+from tests.register.scenes import cloud_pair, gt_T_1_from_0, pose_errors
 
 
 @pytest.fixture(scope="module")
 def pair():
-    view0, view1 = cached_turntable(2, 60, start_deg=100)
-    source = ScanCloud.from_view(view0)
-    return view0, view1, source, ScanCloud.from_view(view1, source.size)
+    return cloud_pair(60, start_deg=100)
 
 
 class TestFpfhRansac:

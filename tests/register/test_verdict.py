@@ -4,18 +4,15 @@ import numpy as np
 import pytest
 
 from scanalign.geometry.transforms import invert
-from scanalign.register.cloud import ScanCloud
 from scanalign.register.icp import refine_icp
 from scanalign.register.options import IcpOptions, VerdictOptions
 from scanalign.register.verdict import judge, visibility_violation
-from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed
+from tests.register.scenes import cloud_pair, gt_T_1_from_0, perturbed
 
 
 @pytest.fixture(scope="module")
 def pair():
-    view0, view1 = cached_turntable(2, 45)
-    source = ScanCloud.from_view(view0)
-    return view0, view1, source, ScanCloud.from_view(view1, source.size)
+    return cloud_pair(45)
 
 
 class TestVisibilityViolation:
