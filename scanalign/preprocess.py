@@ -89,11 +89,6 @@ def object_crop(masks: list[np.ndarray], out_size: tuple[int, int], margin: floa
     return Crop(cx - w / 2, cy - h / 2, w, h, out_size[0], out_size[1])
 
 
-def full_frame_crop(shape: tuple[int, int], out_size: tuple[int, int]) -> Crop:
-    """The whole image resized to out_size = (width, height)."""
-    return Crop(0.0, 0.0, float(shape[1]), float(shape[0]), out_size[0], out_size[1])
-
-
 def resize_map(values: np.ndarray, crop: Crop, smooth: bool) -> np.ndarray:
     """Resample a (H, W) or (H, W, C) map into the crop.
 

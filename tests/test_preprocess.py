@@ -4,7 +4,6 @@ from scanalign.geometry.transforms import apply, make_transform, random_rotation
 from scanalign.preprocess import (
     flow_to_full,
     flow_to_network,
-    full_frame_crop,
     object_crop,
     prepare_pair,
     unit_cube_normalisation,
@@ -62,8 +61,3 @@ def test_prepared_pair_is_in_the_unit_cube_at_network_size():
     pts = pair.vertices.transpose(0, 2, 3, 1)[valid]
     assert 0.8 < (np.abs(pts).max(1) <= 0.45).mean() < 1.0
     assert not pair.vertices.transpose(0, 2, 3, 1)[~valid].any()
-
-
-def test_full_frame_crop_is_identity_at_same_size():
-    crop = full_frame_crop((48, 64), (64, 48))
-    assert np.allclose(crop.affine(), [[1, 0, 0], [0, 1, 0]])

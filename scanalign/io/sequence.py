@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scanalign.errors import InputError
-from scanalign.io.views import list_view_ids, read_view, write_view
+from scanalign.io.views import list_view_ids, read_view
 from scanalign.scan import View
 
 
@@ -22,10 +22,6 @@ class Sequence:
     @property
     def has_ground_truth(self) -> bool:
         return all(view.has_pose for view in self.views)
-
-
-def is_view_folder(folder: Path) -> bool:
-    return Path(folder).is_dir() and bool(list_view_ids(folder))
 
 
 def read_sequence(folder: Path) -> Sequence:
@@ -46,9 +42,3 @@ def read_sequence(folder: Path) -> Sequence:
             )
     mesh = folder / "object.ply"
     return Sequence(views, ids, folder, mesh if mesh.is_file() else None)
-
-
-def write_sequence(folder: Path, views: list[View]) -> None:
-    """Write views 0..N-1 into an existing folder."""
-    for k, view in enumerate(views):
-        write_view(Path(folder), k, view)
