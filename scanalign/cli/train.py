@@ -39,6 +39,13 @@ def train_command(
     threads: Annotated[int, typer.Option(help="Torch threads (0: torch's default).")] = 0,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     resume: Annotated[bool, typer.Option(help="Continue the run in --out exactly.")] = False,
+    curriculum_start: Annotated[float, typer.Option(
+        help="Curriculum: train first on pairs at most this many degrees apart, widening to "
+             "all pairs over --curriculum-fraction of the steps; 0 turns it off.")] = 30.0,
+    curriculum_fraction: Annotated[float, typer.Option(
+        help="Share of the steps over which the curriculum widens.")] = 0.5,
+    detach_fraction: Annotated[float, typer.Option(
+        help="Share of the first steps in which the pose losses do not reach the flow.")] = 0.5,
 ) -> None:
     """Train INV-Net and the pose heads (launch with torchrun for several processes)."""
     from scanalign.errors import InputError
@@ -46,6 +53,8 @@ def train_command(
 
     if steps <= 0 or batch_size <= 0:
         raise InputError("--steps and --batch-size must be positive")
+    if curriculum_start < 0 or not 0 <= curriculum_fraction <= 1 or not 0 <= detach_fraction <= 1:
+        raise InputError("--curriculum-start must be >= 0, the fractions in [0, 1]")
     width, height = parse_size(size)
     if not (data / "train").is_dir():
         if not render:
@@ -55,7 +64,9 @@ def train_command(
                       lr=lr, seed=seed, val_every=val_every, val_pairs=val_pairs,
                       train_pairs=train_pairs,
                       checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
-                      resume=resume, device=device)
+                      resume=resume, device=device,
+                      curriculum_start_deg=curriculum_start or None,
+                      curriculum_fraction=curriculum_fraction, detach_fraction=detach_fraction)
     with make_progress() as progress:
         run = train(cfg, ProgressCallback(progress))
     console.print(f"trained {steps} steps; weights in {run / 'best.safetensors'} and "

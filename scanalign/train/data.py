@@ -9,9 +9,10 @@ import torch
 from torch.utils.data import Dataset
 
 from scanalign.errors import InputError
-from scanalign.geometry.transforms import relative_pose
+from scanalign.geometry.transforms import relative_pose, rotation_angle_deg
 from scanalign.io.dataset import list_scenes
 from scanalign.io.pairs import read_pair
+from scanalign.io.views import read_view_meta
 from scanalign.preprocess import flow_to_network, prepare_pair
 from scanalign.scan import FlowField, PairScene
 
@@ -100,3 +101,18 @@ class PairDataset(Dataset):
             raise InputError(f"{self.scenes[scene_index]}: {err}") from None
         sample["index"] = torch.tensor(index)
         return sample
+
+    def step_angles_deg(self) -> np.ndarray:
+        """(len(self),) the rotation between the two views of each sample, in degrees,
+        from the ground-truth poses of the data JSONs (a swapped pair has the same)."""
+        angles = np.array([scene_step_angle_deg(folder) for folder in self.scenes])
+        return np.tile(angles, 2 if self.swap_views else 1)
+
+
+def scene_step_angle_deg(folder: Path) -> float:
+    """Rotation angle (degrees) of T_1_from_0 of a pair scene; InputError without R, t."""
+    metas = [read_view_meta(folder, k) for k in (0, 1)]
+    if not all("R" in meta for meta in metas):
+        raise InputError(f"{folder}: pair scene lacks R/t ground truth in its data JSON")
+    R01 = metas[1]["R"] @ metas[0]["R"].T
+    return rotation_angle_deg(R01)

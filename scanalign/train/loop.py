@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
@@ -39,7 +40,9 @@ class TrainConfig:
     lr: float = 3e-4
     warmup_steps: int = 200
     weight_decay: float = 1e-5
-    detach_fraction: float = 0.3
+    detach_fraction: float = 0.5
+    curriculum_start_deg: float | None = 30.0
+    curriculum_fraction: float = 0.5
     seed: int = 0
     val_every: int = 500
     val_pairs: int = 160
@@ -70,6 +73,32 @@ def learning_rate_factor(step: int, cfg: TrainConfig) -> float:
     return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
 
 
+def curriculum(angles: np.ndarray, cfg: TrainConfig) -> tuple[list[int], Callable[[int], int]]:
+    """Sample indices sorted by step angle, and per step how many of them may be drawn.
+
+    A step draws from the pairs whose views are at most a limit apart; the limit grows
+    linearly from `curriculum_start_deg` to the largest angle over the first
+    `curriculum_fraction` of the steps (without a start: every pair from step 0).
+    Small steps first let the fine levels learn matching before the coarse levels
+    must find large displacements (measured: a from-scratch run on 10-100 degree
+    pairs stayed near 23 px EPE for 300 steps, one on 10-30 degree pairs fell to 9).
+    """
+    order = np.argsort(angles, kind="stable")
+    sorted_angles = angles[order]
+    n = len(order)
+    start = cfg.curriculum_start_deg
+    if start is None:
+        return order.tolist(), lambda step: n
+    top = float(sorted_angles[-1])
+    ramp = max(cfg.curriculum_fraction * cfg.steps, 1.0)
+
+    def pool(step: int) -> int:
+        limit = start + min(step / ramp, 1.0) * max(top - start, 0.0)
+        return max(int(np.searchsorted(sorted_angles, limit, side="right")), min(n, cfg.batch_size))
+
+    return order.tolist(), pool
+
+
 class Trainer:
     """Owns model, optimizer, data and logs of one run; `run()` trains to cfg.steps."""
 
@@ -82,6 +111,7 @@ class Trainer:
         self.train_set = PairDataset(cfg.data, "train", cfg.size, limit=cfg.train_pairs,
                                      swap_views=True)
         self.val_set = _optional_val_set(cfg)
+        self.order, self.pool = curriculum(self.train_set.step_angles_deg(), cfg)
         self.model = Flow2PoseNet(cfg.flow, cfg.pose).to(self.ctx.device)
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
@@ -121,7 +151,7 @@ class Trainer:
         write_bytes(log, "".join(line + "\n" for line in kept).encode())
 
     def _loader(self) -> DataLoader:
-        sampler = StepBatchSampler(len(self.train_set), self.cfg.batch_size * self.ctx.world_size,
+        sampler = StepBatchSampler(self.order, self.pool, self.cfg.batch_size * self.ctx.world_size,
                                    self.cfg.seed, self.step, self.cfg.steps, self.ctx.rank,
                                    self.ctx.world_size)
         return DataLoader(self.train_set, batch_sampler=sampler, num_workers=self.cfg.workers,

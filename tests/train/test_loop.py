@@ -1,8 +1,10 @@
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -11,7 +13,7 @@ from typer.testing import CliRunner
 from scanalign.cli.main import app
 from scanalign.errors import InputError
 from scanalign.net.weights import load_weights
-from scanalign.train.loop import train
+from scanalign.train.loop import curriculum, train
 from scanalign.train.sampler import batch_indices
 from tests.train.conftest import tiny_config
 
@@ -67,10 +69,24 @@ def test_a_second_run_into_the_same_folder_is_refused(tiny_dataset, tmp_path):
 
 def test_batches_depend_only_on_the_step():
     assert batch_indices(7, 10, 4, seed=3) == batch_indices(7, 10, 4, seed=3)
-    epoch = [i for s in range(5) for i in batch_indices(s, 10, 2, seed=3)]
-    assert sorted(epoch) == list(range(10))
+    assert batch_indices(7, 10, 4, seed=3) != batch_indices(8, 10, 4, seed=3)
+    batch = batch_indices(2, 10, 4, seed=3)
+    assert len(set(batch)) == 4 and all(0 <= i < 10 for i in batch)
     ranks = batch_indices(2, 10, 4, 3, 0, 2) + batch_indices(2, 10, 4, 3, 1, 2)
-    assert sorted(ranks) == sorted(batch_indices(2, 10, 4, 3))
+    assert sorted(ranks) == sorted(batch)
+
+
+def test_curriculum_starts_with_small_steps_and_widens_to_all(tmp_path):
+    angles = np.array([80.0, 12.0, 45.0, 25.0, 95.0, 60.0, 15.0, 33.0])
+    cfg = tiny_config(tmp_path, tmp_path / "run", steps=100, batch_size=2,
+                      curriculum_start_deg=30.0, curriculum_fraction=0.5)
+    order, pool = curriculum(angles, cfg)
+    assert [angles[i] for i in order] == sorted(angles)
+    assert pool(0) == 3  # 12, 15 and 25 degrees
+    assert pool(25) == 6  # limit 62.5 degrees: up to 60
+    assert pool(50) == pool(99) == 8
+    off = dataclasses.replace(cfg, curriculum_start_deg=None)
+    assert curriculum(angles, off)[1](0) == 8
 
 
 def test_train_cli_refuses_an_empty_dataset(tmp_path):
