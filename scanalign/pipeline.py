@@ -1,4 +1,5 @@
-"""`align` as stages: prepare -> pairwise -> loop closure -> pose graph -> fusion -> write.
+"""`align` as stages: prepare -> pairwise -> turntable -> loop closure -> pose graph -> fusion
+-> write.
 
 `align_sequence` is the one entry point: views in, an AlignResult out (world poses, the
 report of every registered pair, the fused cloud, stage times, warnings);
@@ -39,13 +40,17 @@ from scanalign.register import (
     ScanCloud,
     identity_hypothesis,
     object_size,
+    reconsider,
     register_pair,
 )
 from scanalign.scan import View
+from scanalign.turntable import CommonStep, TurntableOptions, common_step, is_full_turn
 
 PoseEstimator = Callable[[View, View], Sequence[PoseHypothesis]]
 Progress = Callable[[str, int, int, str], None]
 EdgeKind = Literal["odometry", "loop", "skip"]
+TURNTABLE_METHOD = "turntable"  # ICP started from the common turntable step
+FIXED_STEP_METHOD = "turntable-fixed"  # the common step itself, not refined
 
 
 @dataclass(frozen=True)
@@ -57,13 +62,15 @@ class AlignOptions:
     register k -> k+2; strict: raise RegistrationError unless every view is aligned;
     min_valid_pixels: fewer valid depth pixels make a view unusable; gt_world: the world
     is view 0's ground-truth frame when it has R, t (else its camera frame);
-    mesh: also build a Poisson mesh with these options.
+    mesh: also build a Poisson mesh with these options; turntable: detect a step common
+    to most pairs and register the pairs that disagree with it again from it (None: off).
     """
 
     register: RegisterOptions = field(default_factory=RegisterOptions)
     graph: GraphOptions = field(default_factory=GraphOptions)
     fuse: FuseOptions = field(default_factory=FuseOptions)
     mesh: MeshOptions | None = None
+    turntable: TurntableOptions | None = field(default_factory=TurntableOptions)
     loop: bool | None = None
     skip_edges: bool = False
     strict: bool = False
@@ -98,13 +105,14 @@ class StageTimes:
 
     prepare: float = 0.0
     pairwise: float = 0.0
+    turntable: float = 0.0
     loop: float = 0.0
     graph: float = 0.0
     fuse: float = 0.0
 
     @property
     def total(self) -> float:
-        return self.prepare + self.pairwise + self.loop + self.graph + self.fuse
+        return self.prepare + self.pairwise + self.turntable + self.loop + self.graph + self.fuse
 
 
 @dataclass(frozen=True)
@@ -115,6 +123,8 @@ class AlignResult:
     aligned part); T_world_chained: the same before the pose-graph optimisation;
     pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i];
     loop_correction_deg: the largest rotation the optimisation applied to a view;
+    turntable_step: the step common to most pairs, None when there is none;
+    rechecked: the odometry pairs registered again from it;
     object_size: scene units; world: which frame the world is.
     """
 
@@ -128,6 +138,8 @@ class AlignResult:
     pose_graph_views: tuple[int, ...]
     loop_closed: bool
     loop_correction_deg: float
+    turntable_step: CommonStep | None
+    rechecked: tuple[tuple[int, int], ...]
     object_size: float
     world: str
     times: StageTimes
@@ -156,8 +168,10 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     t_prepare = clock.lap()
     pairs = _odometry(views, clouds, options, pose_estimator, progress)
     t_pairwise = clock.lap()
+    pairs, step, rechecked = _turntable(clouds, pairs, options, progress)
+    t_turntable = clock.lap()
     loop = _wants_loop(pairs, options)
-    pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
+    pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress, step)
     t_loop = clock.lap()
     graph = _optimise(views, pairs, clouds[0].size, options, progress)
     reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
@@ -165,12 +179,13 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     warnings = _check_aligned(len(views), reports, graph, options)
     t_graph = clock.lap()
     cloud, mesh = _fuse(views, graph.T_world_from_view, options, progress)
-    times = StageTimes(t_prepare, t_pairwise, t_loop, t_graph, clock.lap())
+    times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, clock.lap())
     return AlignResult(
         n_views=len(views), T_world_from_view=graph.T_world_from_view,
         T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
         pose_graph=graph.pose_graph, pose_graph_views=graph.views, loop_closed=loop,
-        loop_correction_deg=_correction(graph), object_size=clouds[0].size,
+        loop_correction_deg=_correction(graph), turntable_step=step, rechecked=rechecked,
+        object_size=clouds[0].size,
         world=_world_name(views, graph.root, options), times=times, warnings=warnings)
 
 
@@ -242,6 +257,43 @@ def _status(source: int, target: int, result: PairResult) -> str:
     return f"{source}->{target} {result.method} fitness {result.best.icp.fitness:.2f} {state}"
 
 
+def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
+    """(pairs, common step or None, rechecked pairs).
+
+    The odometry pairs that failed or lie outside the window of the step most of them
+    share are registered again: by ICP from the step and by the step itself. A pose
+    within the window then wins, and its soft verdict failures are waived: the step is
+    backed by several independent pairs, which outweighs one pair's fit (ICP slides
+    along a rotationally symmetric object; a 90-degree step overlaps little).
+    """
+    if options.turntable is None:
+        return pairs, None, ()
+    size = clouds[0].size
+    step = common_step([result.T_1_from_0 for _, result in pairs], size, options.turntable)
+    if step is None:
+        return pairs, None, ()
+    redo = [i for i, (_, result) in enumerate(pairs)
+            if not (result.ok and step.contains(result.T_1_from_0, size, options.turntable))]
+    pairs = list(pairs)
+    for done, i in enumerate(redo):
+        (s, t, kind), result = pairs[i]
+        result = _with_step(result, clouds[s], clouds[t], step, options)
+        pairs[i] = ((s, t, kind), result)
+        progress("turntable", done + 1, len(redo), _status(s, t, result))
+    return pairs, step, tuple(pairs[i][0][:2] for i in redo)
+
+
+def _with_step(result: PairResult, source: ScanCloud, target: ScanCloud, step: CommonStep,
+               options: AlignOptions, hypotheses: bool = True) -> PairResult:
+    """`result` reconsidered in the light of the turntable step (also started from it,
+    unless `hypotheses` is False)."""
+    starts = [PoseHypothesis(TURNTABLE_METHOD, step.T),
+              PoseHypothesis(FIXED_STEP_METHOD, step.T, refine=False)] if hypotheses else []
+    return reconsider(result, source, target, starts,
+                      lambda T: step.contains(T, source.size, options.turntable),
+                      options.register, waive=f"the turntable step of {step.support} pairs")
+
+
 def _wants_loop(pairs: list[_Pair], options: AlignOptions) -> bool:
     """Forced, refused, or detected from the chained odometry (registered pairs)."""
     if len(pairs) < 2:
@@ -252,9 +304,11 @@ def _wants_loop(pairs: list[_Pair], options: AlignOptions) -> bool:
 
 
 def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator,
-              progress) -> list[_Pair]:
+              progress, step: CommonStep | None = None) -> list[_Pair]:
     """The skip edges (k -> k + 2) and the loop edge (last -> first) asked for, each
-    started from the chained odometry where it reaches both views."""
+    started from the chained odometry where it reaches both views. When the turntable
+    step makes a full turn in n steps, the loop edge is one more step: it is also
+    started from it, and a pose that agrees with it wins."""
     n = len(views)
     wanted: list[tuple[int, int, EdgeKind]] = []
     if options.skip_edges:
@@ -269,6 +323,8 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
             start = PoseHypothesis("chain", invert(chained[t]) @ chained[s])
         hypotheses = _hypotheses(views[s], views[t], estimator, start)
         result = register_pair(clouds[s], clouds[t], hypotheses, options.register)
+        if kind == "loop" and step is not None and is_full_turn(step, n, options.turntable):
+            result = _with_step(result, clouds[s], clouds[t], step, options)
         closures.append(((s, t, kind), result))
         progress("loop closure", i + 1, len(wanted), _status(s, t, result))
     return closures

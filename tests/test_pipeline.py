@@ -10,16 +10,22 @@ import trimesh
 
 from scanalign.errors import InputError, RegistrationError
 from scanalign.fuse import MeshOptions
-from scanalign.geometry.transforms import invert, make_transform, rotation_error_deg
+from scanalign.geometry.transforms import (
+    invert,
+    make_transform,
+    rotation_angle_deg,
+    rotation_error_deg,
+)
 from scanalign.io.pointcloud import read_poses
 from scanalign.pipeline import (
+    TURNTABLE_METHOD,
     AlignOptions,
     AlignOutputs,
     align_sequence,
     check_outputs,
     write_outputs,
 )
-from scanalign.register import GLOBAL_METHOD, PoseHypothesis
+from scanalign.register import GLOBAL_METHOD, PoseHypothesis, RegisterOptions
 from scanalign.scan import View
 from tests.register.scenes import (
     cached_turntable,
@@ -98,8 +104,8 @@ class TestAlignSequence:
         assert len(result.cloud.points) > 5000
         assert set(np.unique(result.cloud.view_ids)) == set(range(8))
         times = result.times
-        assert times.total == pytest.approx(times.prepare + times.pairwise + times.loop
-                                            + times.graph + times.fuse)
+        assert times.total == pytest.approx(times.prepare + times.pairwise + times.turntable
+                                            + times.loop + times.graph + times.fuse)
         assert times.pairwise > 0
 
     def test_progress_reports_every_stage(self, aligned8):
@@ -124,6 +130,26 @@ class TestAlignSequence:
         assert [p.method for p in result.pairs] == [GLOBAL_METHOD] * 2
         assert all(p.fallback_used and p.registered for p in result.pairs)
         assert max(world_errors_deg(result, views).values()) < 0.5
+
+    def test_turntable_step_repairs_a_pair_that_failed(self):
+        views = cached_turntable(6, 45)
+
+        def one_wrong(v0: View, v1: View) -> list[PoseHypothesis]:
+            wrong = v0 is views[2]  # pair 2 -> 3 gets a start ICP cannot recover from
+            return wrong_estimator(v0, v1) if wrong else gt_estimator(v0, v1)
+
+        no_fallback = RegisterOptions(fallback=False)
+        result = align_sequence(views, AlignOptions(register=no_fallback, loop=False),
+                                pose_estimator=one_wrong)
+        assert result.rechecked == ((2, 3),)
+        assert rotation_angle_deg(result.turntable_step.T[:3, :3]) == pytest.approx(45.0, abs=0.5)
+        repaired = result.pairs[2]
+        assert repaired.registered and repaired.method.startswith(TURNTABLE_METHOD)
+        assert len(result.aligned_views) == 6
+        assert max(world_errors_deg(result, views).values()) < 1.0
+        without = align_sequence(views, AlignOptions(register=no_fallback, loop=False,
+                                                     turntable=None), pose_estimator=one_wrong)
+        assert not without.pairs[2].registered and without.turntable_step is None
 
     def test_loop_can_be_refused(self, turntable8):
         result = align_sequence(turntable8[:4], AlignOptions(loop=False))

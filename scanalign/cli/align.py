@@ -12,6 +12,7 @@ from rich.table import Table
 
 from scanalign.cli.common import ProgressCallback, console, err_console, handle_errors, make_progress
 from scanalign.errors import InputError
+from scanalign.geometry.transforms import rotation_angle_deg
 
 
 class PoseChoice(str, Enum):
@@ -43,6 +44,9 @@ def align_command(
         "--loop/--no-loop", help="Close the loop last -> first (default: when the views go round).")]
     = None,
     skip_edges: Annotated[bool, typer.Option(help="Also register k -> k+2.")] = False,
+    turntable: Annotated[bool, typer.Option(
+        help="Detect a step common to most pairs (a turntable) and register the pairs that "
+             "disagree with it again from it.")] = True,
     voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
                                                 "(default: from the data).")] = None,
     color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,
@@ -59,6 +63,7 @@ def align_command(
     """Align a turntable sequence of partial scans into one fused point cloud."""
     from scanalign.fuse import FuseOptions, MeshOptions
     from scanalign.pipeline import AlignOptions, AlignOutputs, align_sequence, check_outputs, write_outputs
+    from scanalign.turntable import TurntableOptions
 
     outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
     _check_suffixes(outputs)
@@ -68,7 +73,8 @@ def align_command(
     estimator = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
-                           skip_edges=skip_edges, strict=strict)
+                           skip_edges=skip_edges, strict=strict,
+                           turntable=TurntableOptions() if turntable else None)
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     write_outputs(result, views, outputs)
@@ -124,7 +130,11 @@ def _summary(result, seconds: float, outputs) -> None:
     console.print(f"aligned {len(result.aligned_views)}/{result.n_views} views; loop closed: "
                   f"{'yes' if result.loop_closed else 'no'}, correction {result.loop_correction_deg:.2f}°; "
                   f"{len(result.cloud.points)} points")
-    console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, loop {t.loop:.2f} s, "
+    if result.turntable_step is not None:
+        console.print(f"turntable step {rotation_angle_deg(result.turntable_step.T[:3, :3]):.1f}°; "
+                      f"{len(result.rechecked)} pair(s) registered again from it")
+    console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, "
+                  f"turntable {t.turntable:.2f} s, loop {t.loop:.2f} s, "
                   f"graph {t.graph:.2f} s, fuse {t.fuse:.2f} s; total {seconds:.2f} s")
     for warning in result.warnings:
         err_console.print(f"[yellow]warning:[/] {warning}")

@@ -9,6 +9,7 @@ aligned by `sequence_metrics.align_worlds` (rigid fit of the camera centres).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -96,7 +97,7 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
-    pair, coarse-to-fine ICP, the pose graph with the loop edge (no network).
+    pair, coarse-to-fine ICP, the pose graph with the loop edge (no network, no turntable prior).
 
     Raises InputError naming the first data JSON without R, t, or a named weights file
     that is missing; RegistrationError when nothing aligns.
@@ -105,6 +106,8 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     check_sequence_ground_truth(sequence)
     options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     if classical:
+        # What a user would build with Open3D: no turntable prior, which is scanalign's own.
+        options = dataclasses.replace(options, turntable=None)
         hypotheses, name, warnings = (lambda view0, view1: []), CLASSICAL, ()
     else:
         estimator, path = load_network(weights)

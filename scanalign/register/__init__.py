@@ -17,6 +17,7 @@ from scanalign.register.pair import (
     PairResult,
     PoseHypothesis,
     identity_hypothesis,
+    reconsider,
     register_pair,
 )
 from scanalign.register.verdict import Verdict, judge, visibility_violation
@@ -25,5 +26,5 @@ __all__ = [
     "GLOBAL_METHOD", "Candidate", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
     "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud", "Verdict",
     "VerdictOptions", "fpfh_ransac", "identity_hypothesis", "judge", "object_size",
-    "refine_icp", "register_pair", "visibility_violation",
+    "reconsider", "refine_icp", "register_pair", "visibility_violation",
 ]

@@ -37,6 +37,25 @@ def level_distance(distance: float, size: float, spacing: float, options: IcpOpt
     return max(distance * size, options.spacing_factor * spacing)
 
 
+def _finest_level(source: ScanCloud, target: ScanCloud, options: IcpOptions):
+    """(voxel, correspondence distance) of the last ICP level, in scene units."""
+    size = max(source.size, target.size)
+    stage = options.stages[-1]
+    spacing = max(source.spacing, target.spacing)
+    return stage.voxel * size, level_distance(stage.distance, size, spacing, options)
+
+
+def evaluate_pose(source: ScanCloud, target: ScanCloud, T: np.ndarray,
+                  options: IcpOptions) -> IcpResult:
+    """The fit of T_1_from_0 as it is (no iteration), measured as at ICP's last level."""
+    voxel, distance = _finest_level(source, target, options)
+    T = np.asarray(T, dtype=np.float64)
+    result = _reg.evaluate_registration(source.at(voxel), target.at(voxel), distance, T)
+    information = _reg.get_information_matrix_from_point_clouds(
+        source.at(voxel), target.at(voxel), distance, T)
+    return IcpResult(T.copy(), result.fitness, result.inlier_rmse, distance, information)
+
+
 def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
                options: IcpOptions) -> IcpResult:
     """Refine T_1_from_0 (source -> target) from `T_init` level by level."""

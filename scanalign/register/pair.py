@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from scanalign.register.cloud import ScanCloud, object_size
 from scanalign.register.global_registration import fpfh_ransac
-from scanalign.register.icp import IcpResult, refine_icp
+from scanalign.register.icp import IcpResult, evaluate_pose, refine_icp
 from scanalign.register.options import RegisterOptions
 from scanalign.register.verdict import Verdict, judge
 from scanalign.scan import View
@@ -24,12 +24,15 @@ class PoseHypothesis:
     name: where it came from ("3step", "procrustes", "chain", "identity", ...);
     T_1_from_0: (4, 4) maps view-0 camera points to view-1 camera points;
     informative: False for a mere starting guess (identity), whose disagreement with
-    the refined pose says nothing.
+    the refined pose says nothing; refine: False to judge the pose as it is, without
+    ICP (a pose known better than the pair's geometry can say, e.g. a turntable step on
+    a rotationally symmetric object, along which ICP slides).
     """
 
     name: str
     T_1_from_0: np.ndarray
     informative: bool = True
+    refine: bool = True
 
 
 @dataclass(frozen=True)
@@ -82,14 +85,29 @@ def register_pair(view0: View | ScanCloud, view1: View | ScanCloud,
     best fails its verdict (or no hypothesis is given), keeping the better candidate."""
     options = options or RegisterOptions()
     source, target = _prepare(view0, view1)
-    candidates = [_refine(h.name, h.T_1_from_0, h.informative, source, target, options)
-                  for h in hypotheses]
+    candidates = [_refine(h, source, target, options) for h in hypotheses]
     ranked = _rank(candidates)
     fallback = not ranked or (not ranked[0].verdict.ok and options.fallback)
     if fallback:
         T_global = fpfh_ransac(source, target, options.global_)
-        ranked = _rank([*ranked, _refine(GLOBAL_METHOD, T_global, True, source, target, options)])
+        ranked = _rank([*ranked, _refine(PoseHypothesis(GLOBAL_METHOD, T_global), source, target,
+                                         options)])
     return PairResult(tuple(ranked), fallback)
+
+
+def reconsider(result: PairResult, view0: View | ScanCloud, view1: View | ScanCloud,
+               hypotheses: Sequence[PoseHypothesis], prefer: Callable[[np.ndarray], bool],
+               options: RegisterOptions | None = None, waive: str | None = None) -> PairResult:
+    """`result` with more hypotheses refined, all candidates ranked again: passing
+    verdicts first, among them those whose refined pose `prefer` accepts, then by score.
+    With `waive` (the reason), the preferred candidates' soft failures are waived."""
+    options = options or RegisterOptions()
+    source, target = _prepare(view0, view1)
+    candidates = [*result.candidates, *(_refine(h, source, target, options) for h in hypotheses)]
+    if waive is not None:
+        candidates = [replace(c, verdict=c.verdict.waive_soft(waive))
+                      if prefer(c.icp.T_1_from_0) else c for c in candidates]
+    return PairResult(tuple(_rank(candidates, prefer)), result.fallback_used)
 
 
 def _prepare(view0: View | ScanCloud, view1: View | ScanCloud) -> tuple[ScanCloud, ScanCloud]:
@@ -103,12 +121,21 @@ def _prepare(view0: View | ScanCloud, view1: View | ScanCloud) -> tuple[ScanClou
                  for v in (view0, view1))
 
 
-def _refine(name: str, T_init: np.ndarray, informative: bool, source: ScanCloud,
-            target: ScanCloud, options: RegisterOptions) -> Candidate:
-    icp = refine_icp(source, target, T_init, options.icp)
-    verdict = judge(icp, T_init, informative, source, target, options.verdict)
-    return Candidate(name, np.asarray(T_init, dtype=np.float64), icp, verdict)
+def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
+            options: RegisterOptions) -> Candidate:
+    T_init = np.asarray(hypothesis.T_1_from_0, dtype=np.float64)
+    if hypothesis.refine:
+        icp = refine_icp(source, target, T_init, options.icp)
+    else:
+        icp = evaluate_pose(source, target, T_init, options.icp)
+    verdict = judge(icp, T_init, hypothesis.informative, source, target, options.verdict)
+    return Candidate(hypothesis.name, T_init, icp, verdict)
 
 
-def _rank(candidates: list[Candidate]) -> list[Candidate]:
-    return sorted(candidates, key=lambda c: (not c.verdict.ok, -c.verdict.score))
+def _rank(candidates: list[Candidate],
+          prefer: Callable[[np.ndarray], bool] | None = None) -> list[Candidate]:
+    def key(c: Candidate):
+        preferred = prefer is None or prefer(c.icp.T_1_from_0)
+        return (not c.verdict.ok, not preferred, -c.verdict.score)
+
+    return sorted(candidates, key=key)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -20,6 +20,8 @@ class Verdict:
     rmse_ratio: inlier RMSE over the final ICP distance; violation: see
     `visibility_violation`; correction_deg / correction_shift (fraction of the size):
     how far ICP moved the start pose, None when the start was uninformative.
+    failures: every check that failed; soft: those of them (RMSE, correction) that a
+    stronger piece of evidence may waive; waived: the soft failures waived, and why.
     """
 
     fitness: float
@@ -28,6 +30,8 @@ class Verdict:
     correction_deg: float | None
     correction_shift: float | None
     failures: tuple[str, ...]
+    soft: tuple[str, ...] = ()
+    waived: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -35,7 +39,17 @@ class Verdict:
 
     @property
     def summary(self) -> str:
-        return "ok" if self.ok else "; ".join(self.failures)
+        if not self.ok:
+            return "; ".join(self.failures)
+        return "ok" if not self.waived else f"ok ({'; '.join(self.waived)})"
+
+    def waive_soft(self, reason: str) -> Verdict:
+        """This verdict with its soft failures waived for `reason`; hard ones (fitness,
+        visibility) stay."""
+        if not self.soft:
+            return self
+        return replace(self, failures=tuple(f for f in self.failures if f not in self.soft),
+                       soft=(), waived=tuple(f"{reason}: {f}" for f in self.soft))
 
     @property
     def score(self) -> float:
@@ -51,11 +65,11 @@ def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanClo
     tolerance = 2.0 * icp.distance
     violation = max(visibility_violation(source, target, T, tolerance),
                     visibility_violation(target, source, invert(T), tolerance))
-    failures = []
+    failures, soft = [], []
     if icp.fitness < options.min_fitness:
         failures.append(f"fitness {icp.fitness:.2f} < {options.min_fitness:.2f}")
     if rmse_ratio > options.max_rmse_ratio:
-        failures.append(f"rmse/distance {rmse_ratio:.2f} > {options.max_rmse_ratio:.2f}")
+        soft.append(f"rmse/distance {rmse_ratio:.2f} > {options.max_rmse_ratio:.2f}")
     if violation > options.max_violation:
         failures.append(f"visibility violation {violation:.2f} > {options.max_violation:.2f}")
     angle = shift = None
@@ -64,8 +78,9 @@ def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanClo
         angle = rotation_angle_deg(delta[:3, :3])
         shift = _centroid_shift(source, T, T_init) / max(source.size, target.size)
         if angle > options.max_correction_deg or shift > options.max_correction_shift:
-            failures.append(f"ICP moved the start by {angle:.1f} deg, {shift:.1%} of size")
-    return Verdict(icp.fitness, rmse_ratio, violation, angle, shift, tuple(failures))
+            soft.append(f"ICP moved the start by {angle:.1f} deg, {shift:.1%} of size")
+    return Verdict(icp.fitness, rmse_ratio, violation, angle, shift, tuple(failures + soft),
+                   tuple(soft))
 
 
 def _centroid_shift(source: ScanCloud, T_a: np.ndarray, T_b: np.ndarray) -> float:

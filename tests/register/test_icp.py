@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scanalign.register.cloud import ScanCloud
-from scanalign.register.icp import refine_icp
+from scanalign.register.icp import evaluate_pose, refine_icp
 from scanalign.register.options import IcpOptions
 from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed, pose_errors
 
@@ -44,3 +44,16 @@ class TestRefineIcp:
         _, _, source, target = pair
         result = refine_icp(source, target, np.eye(4), IcpOptions())
         assert result.distance >= 2.0 * max(source.spacing, target.spacing) - 1e-12
+
+
+class TestEvaluatePose:
+    def test_judges_the_pose_as_it_is(self, pair):
+        view0, view1, source, target = pair
+        T_gt = gt_T_1_from_0(view0, view1)
+        right = evaluate_pose(source, target, T_gt, IcpOptions())
+        np.testing.assert_array_equal(right.T_1_from_0, T_gt)
+        assert right.fitness > 0.8 and right.inlier_rmse < 0.5 * right.distance
+        T_off = perturbed(T_gt, view0, 5.0)
+        off = evaluate_pose(source, target, T_off, IcpOptions())
+        np.testing.assert_array_equal(off.T_1_from_0, T_off)  # not moved towards the truth
+        assert off.fitness < right.fitness - 0.1 and off.inlier_rmse > right.inlier_rmse

@@ -1,0 +1,98 @@
+"""The turntable prior: consecutive views of a turntable are related by one and the same step.
+
+A fixed camera looking at an object turned by equal angles about a fixed axis sees every
+pair (k, k + 1) related by the same rigid transform T_step = C Rot(theta) C^-1. When most
+pairs of a sequence agree on one step, that step is detected here and used to re-register
+the pairs that disagree with it: a wrong pose that passed its verdict (a symmetric flip,
+a 180-degree loop edge) is replaced by the pose ICP finds from the step, and a pair that
+failed gets the step as a start. A hand-held sweep has no common step, so nothing happens.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from scanalign.geometry.transforms import rotation_angle_deg
+
+
+@dataclass(frozen=True)
+class TurntableOptions:
+    """When steps agree, and which pairs are registered again from the common step.
+
+    agree_deg, agree_shift (fraction of the object size): two steps agree when their
+    rotations differ by less than agree_deg and their translations by less than
+    agree_shift; min_support: agreeing steps (itself included) needed at the least, and
+    at least half of the pairs must agree; trust_deg: the least width of the window
+    about the common step (see `CommonStep.window_deg`).
+    """
+
+    agree_deg: float = 5.0
+    agree_shift: float = 0.05
+    min_support: int = 2
+    trust_deg: float = 1.0
+
+
+def step_difference(T_a: np.ndarray, T_b: np.ndarray, size: float) -> tuple[float, float]:
+    """(rotation difference in degrees, translation difference as a fraction of `size`)
+    of two (4, 4) step poses."""
+    angle = rotation_angle_deg(T_a[:3, :3] @ T_b[:3, :3].T)
+    shift = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])) / size
+    return angle, shift
+
+
+def agrees(T_a: np.ndarray, T_b: np.ndarray, size: float, options: TurntableOptions) -> bool:
+    angle, shift = step_difference(T_a, T_b, size)
+    return angle < options.agree_deg and shift < options.agree_shift
+
+
+@dataclass(frozen=True)
+class CommonStep:
+    """The step of a turntable: T (4, 4) T_next_from_prev, agreed by `support` pairs
+    whose rotations differ from it by `spread_deg` (the median)."""
+
+    T: np.ndarray
+    support: int
+    spread_deg: float
+
+    def window_deg(self, options: TurntableOptions) -> float:
+        """Poses within this of T are the step (as far as the supporting pairs vary)."""
+        return max(options.trust_deg, 3.0 * self.spread_deg)
+
+    def contains(self, T: np.ndarray, size: float, options: TurntableOptions) -> bool:
+        angle, shift = step_difference(T, self.T, size)
+        return angle <= self.window_deg(options) and shift < options.agree_shift
+
+
+def common_step(steps: Sequence[np.ndarray], size: float,
+                options: TurntableOptions | None = None) -> CommonStep | None:
+    """The step most of `steps` agree on, or None when there is none.
+
+    steps: the (4, 4) T_next_from_prev of the pairs (right or wrong); the answer is the
+    one that agrees with the most others (the medoid), if at least `min_support` and at
+    least half of all steps agree with it. Wrong poses rarely agree with each other, so
+    the majority is the turntable's step.
+    """
+    options = options or TurntableOptions()
+    if len(steps) < 2:
+        return None
+    support = [[step_difference(T, other, size)[0] for other in steps
+                if agrees(T, other, size, options)] for T in steps]
+    # Most supporters first; among equals the one closest to its supporters (the medoid).
+    best = min(range(len(steps)), key=lambda i: (-len(support[i]), sum(support[i])))
+    if len(support[best]) < max(options.min_support, math.ceil(len(steps) / 2)):
+        return None
+    # The median, so that one supporter a few degrees off does not widen the window.
+    spread = float(np.median(support[best]))
+    return CommonStep(np.asarray(steps[best], dtype=np.float64), len(support[best]), spread)
+
+
+def is_full_turn(step: CommonStep, n_views: int, options: TurntableOptions) -> bool:
+    """Whether n_views repetitions of the step come back to the start (within the
+    agreement tolerance, growing with the square root of the count), so that
+    last -> first is one more step."""
+    turned = np.linalg.matrix_power(step.T[:3, :3], n_views)
+    return rotation_angle_deg(turned) < options.agree_deg * n_views ** 0.5

@@ -1,0 +1,64 @@
+"""The turntable prior: the step most pairs share, its window, and full turns."""
+
+import numpy as np
+import pytest
+
+from scanalign.geometry.transforms import axis_angle_to_matrix, make_transform, rotation_angle_deg
+from scanalign.register.verdict import Verdict
+from scanalign.turntable import TurntableOptions, common_step, is_full_turn
+
+SIZE = 2.0
+UP = np.array([0.0, 1.0, 0.0])
+
+
+def step(angle_deg: float, axis=UP, shift=(0.3, 0.0, 0.1)) -> np.ndarray:
+    return make_transform(axis_angle_to_matrix(np.asarray(axis, float), np.radians(angle_deg)),
+                          np.asarray(shift))
+
+
+def test_the_majority_step_wins_over_a_wrong_pair():
+    steps = [step(45.0)] * 6 + [step(45.0) @ step(100.0, axis=(1, 0, 0), shift=(0, 0, 0))]
+    found = common_step(steps, SIZE)
+    assert found is not None and found.support == 6
+    assert rotation_angle_deg(found.T[:3, :3] @ step(45.0)[:3, :3].T) < 1e-6
+    assert found.spread_deg == pytest.approx(0.0, abs=1e-6)
+
+
+def test_no_step_when_the_pairs_disagree():
+    assert common_step([step(a) for a in (10.0, 40.0, 80.0, 120.0)], SIZE) is None
+    assert common_step([step(45.0)], SIZE) is None
+
+
+def test_two_of_three_make_a_step_but_two_of_six_do_not():
+    assert common_step([step(90.0), step(90.5), step(20.0)], SIZE).support == 2
+    assert common_step([step(90.0), step(90.5)] + [step(a) for a in (5, 30, 60, 130)], SIZE) is None
+
+
+def test_a_translation_difference_breaks_agreement():
+    far = step(45.0, shift=(0.3 + 0.2 * SIZE, 0.0, 0.1))
+    assert common_step([step(45.0), far, step(10.0)], SIZE) is None
+
+
+def test_window_follows_the_spread_of_the_supporting_pairs():
+    options = TurntableOptions()
+    tight = common_step([step(45.0)] * 5, SIZE)
+    assert tight.contains(step(45.5), SIZE, options) and not tight.contains(step(48.0), SIZE, options)
+    loose = common_step([step(a) for a in (43.0, 44.0, 45.0, 46.0, 47.0)], SIZE)
+    assert loose.spread_deg == pytest.approx(1.0, abs=1e-6)
+    assert loose.contains(step(48.0), SIZE, options)
+
+
+def test_full_turn():
+    options = TurntableOptions()
+    assert is_full_turn(common_step([step(45.0)] * 3, SIZE), 8, options)
+    assert is_full_turn(common_step([step(72.0)] * 3, SIZE), 5, options)
+    assert not is_full_turn(common_step([step(40.0)] * 3, SIZE), 8, options)
+
+
+def test_waiving_keeps_the_hard_failures():
+    verdict = Verdict(0.1, 0.7, 0.4, 20.0, 0.0, ("fitness", "rmse", "visibility", "moved"),
+                      soft=("rmse", "moved"))
+    waived = verdict.waive_soft("step")
+    assert waived.failures == ("fitness", "visibility") and not waived.ok
+    soft_only = Verdict(0.5, 0.7, 0.0, 20.0, 0.0, ("rmse",), soft=("rmse",)).waive_soft("step")
+    assert soft_only.ok and soft_only.summary == "ok (step: rmse)"
