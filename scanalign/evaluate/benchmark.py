@@ -124,6 +124,8 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
     for i, (folder, *_) in enumerate(sequence_folders(config)):
         sequences.append(evaluate_sequence(folder, config.weights, config.seed))
         sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True))
+        sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True,
+                                           turntable_prior=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
     return BenchmarkResult(pairs, tuple(sequences), middle - start, time.perf_counter() - middle)

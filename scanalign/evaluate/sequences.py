@@ -38,6 +38,7 @@ from scanalign.scan import View
 
 Progress = Callable[[str, int, int, str], None]
 CLASSICAL = "classical: FPFH + RANSAC, ICP, pose graph"
+CLASSICAL_WITH_PRIOR = "classical + turntable prior: FPFH + RANSAC, ICP, pose graph"
 
 
 @dataclass(frozen=True)
@@ -93,11 +94,13 @@ class SequenceEvaluation:
 def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       options: AlignOptions | None = None,
                       progress: Progress | None = None,
-                      classical: bool = False) -> SequenceEvaluation:
+                      classical: bool = False, turntable_prior: bool = False) -> SequenceEvaluation:
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
-    pair, coarse-to-fine ICP, the pose graph with the loop edge (no network, no turntable prior).
+    pair, coarse-to-fine ICP, the pose graph with the loop edge (no network), without
+    scanalign's turntable prior unless `turntable_prior` (an ablation: what the prior
+    does without the network).
 
     Raises InputError naming the first data JSON without R, t, or a named weights file
     that is missing; RegistrationError when nothing aligns.
@@ -106,9 +109,11 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     check_sequence_ground_truth(sequence)
     options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     if classical:
-        # What a user would build with Open3D: no turntable prior, which is scanalign's own.
-        options = dataclasses.replace(options, turntable=None)
-        hypotheses, name, warnings = (lambda view0, view1: []), CLASSICAL, ()
+        # What a user would build with Open3D has no turntable prior: it is scanalign's own.
+        if not turntable_prior:
+            options = dataclasses.replace(options, turntable=None)
+        name = CLASSICAL_WITH_PRIOR if turntable_prior else CLASSICAL
+        hypotheses, warnings = (lambda view0, view1: []), ()
     else:
         estimator, path = load_network(weights)
         if estimator is None and weights is not None:

@@ -6,18 +6,31 @@ depth is the *range* along the pixel ray.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
 def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
     """Unit ray directions of every pixel.
 
-    K: (3, 3) intrinsics. Returns (H, W, 3) float64 unit vectors in the camera frame.
+    K: (3, 3) intrinsics. Returns (H, W, 3) float64 unit vectors in the camera frame,
+    read-only: the rays of one camera are computed once and shared (a 640x480 sequence
+    asks for them dozens of times).
     """
+    K = np.asarray(K, dtype=np.float64)
+    return _pixel_rays(K.tobytes(), height, width)
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_rays(K_bytes: bytes, height: int, width: int) -> np.ndarray:
+    K = np.frombuffer(K_bytes, dtype=np.float64).reshape(3, 3)
     xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pix = np.stack([xs, ys, np.ones_like(xs)], axis=-1)
     rays = pix @ np.linalg.inv(K).T
-    return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    rays.flags.writeable = False
+    return rays
 
 
 def vertex_map(depth: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
@@ -21,14 +23,27 @@ class IcpResult:
     fitness: fraction of source points with a target point within `distance`;
     inlier_rmse: RMS distance of those pairs (scene units);
     distance: the final level's correspondence distance (scene units);
-    information: (6, 6) information matrix of the pose (Open3D's, for the pose graph).
+    information: (6, 6) information matrix of the pose (Open3D's, for the pose graph),
+    measured on first use: only the winning candidate of a pair needs it;
+    completed: False when refinement stopped after a coarser level (see `refine_icp`).
     """
 
     T_1_from_0: np.ndarray
     fitness: float
     inlier_rmse: float
     distance: float
-    information: np.ndarray
+    measure_information: Callable[[], np.ndarray] = field(repr=False, compare=False)
+    completed: bool = True
+
+    @functools.cached_property
+    def information(self) -> np.ndarray:
+        return self.measure_information()
+
+
+def _information(source: ScanCloud, target: ScanCloud, voxel: float, distance: float,
+                 T: np.ndarray) -> Callable[[], np.ndarray]:
+    return lambda: np.asarray(_reg.get_information_matrix_from_point_clouds(
+        source.at(voxel), target.at(voxel), distance, T))
 
 
 def level_distance(distance: float, size: float, spacing: float, options: IcpOptions) -> float:
@@ -51,25 +66,32 @@ def evaluate_pose(source: ScanCloud, target: ScanCloud, T: np.ndarray,
     voxel, distance = _finest_level(source, target, options)
     T = np.asarray(T, dtype=np.float64)
     result = _reg.evaluate_registration(source.at(voxel), target.at(voxel), distance, T)
-    information = _reg.get_information_matrix_from_point_clouds(
-        source.at(voxel), target.at(voxel), distance, T)
-    return IcpResult(T.copy(), result.fitness, result.inlier_rmse, distance, information)
+    return IcpResult(T.copy(), result.fitness, result.inlier_rmse, distance,
+                     _information(source, target, voxel, distance, T.copy()))
 
 
 def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
-               options: IcpOptions) -> IcpResult:
-    """Refine T_1_from_0 (source -> target) from `T_init` level by level."""
+               options: IcpOptions,
+               keep_going: Callable[[np.ndarray], bool] | None = None) -> IcpResult:
+    """Refine T_1_from_0 (source -> target) from `T_init` level by level.
+
+    keep_going(T) after each level but the last: False stops there (completed=False),
+    so a start that is already lost does not pay for the fine levels, which cost most.
+    """
     size = max(source.size, target.size)
     spacing = max(source.spacing, target.spacing)
     T = np.asarray(T_init, dtype=np.float64)
     estimation = _reg.TransformationEstimationPointToPlane()
-    for stage in options.stages:
+    for level, stage in enumerate(options.stages):
         voxel = stage.voxel * size
         distance = level_distance(stage.distance, size, spacing, options)
         criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, stage.iterations)
         result = _reg.registration_icp(source.at(voxel), target.at(voxel), distance, T,
                                        estimation, criteria)
-        T = result.transformation
-    information = _reg.get_information_matrix_from_point_clouds(
-        source.at(voxel), target.at(voxel), distance, T)
-    return IcpResult(np.array(T), result.fitness, result.inlier_rmse, distance, information)
+        T = np.array(result.transformation)
+        last = level == len(options.stages) - 1
+        if not last and keep_going is not None and not keep_going(T):
+            return IcpResult(T, result.fitness, result.inlier_rmse, distance,
+                             _information(source, target, voxel, distance, T), completed=False)
+    return IcpResult(T, result.fitness, result.inlier_rmse, distance,
+                     _information(source, target, voxel, distance, T))

@@ -11,7 +11,7 @@ from scanalign.register.cloud import ScanCloud, object_size
 from scanalign.register.global_registration import fpfh_ransac
 from scanalign.register.icp import IcpResult, evaluate_pose, refine_icp
 from scanalign.register.options import RegisterOptions
-from scanalign.register.verdict import Verdict, judge
+from scanalign.register.verdict import Verdict, is_lost, judge
 from scanalign.scan import View
 
 GLOBAL_METHOD = "fpfh"
@@ -125,7 +125,11 @@ def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
             options: RegisterOptions) -> Candidate:
     T_init = np.asarray(hypothesis.T_1_from_0, dtype=np.float64)
     if hypothesis.refine:
-        icp = refine_icp(source, target, T_init, options.icp)
+        keep_going = None
+        if hypothesis.informative:
+            def keep_going(T):
+                return not is_lost(T, T_init, source, target, options.verdict)
+        icp = refine_icp(source, target, T_init, options.icp, keep_going)
     else:
         icp = evaluate_pose(source, target, T_init, options.icp)
     verdict = judge(icp, T_init, hypothesis.informative, source, target, options.verdict)

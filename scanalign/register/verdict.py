@@ -74,13 +74,31 @@ def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanClo
         failures.append(f"visibility violation {violation:.2f} > {options.max_violation:.2f}")
     angle = shift = None
     if informative:
-        delta = T @ invert(T_init)
-        angle = rotation_angle_deg(delta[:3, :3])
-        shift = _centroid_shift(source, T, T_init) / max(source.size, target.size)
+        angle, shift = correction(T, T_init, source, target)
         if angle > options.max_correction_deg or shift > options.max_correction_shift:
             soft.append(f"ICP moved the start by {angle:.1f} deg, {shift:.1%} of size")
+    if not icp.completed:  # a lost start, not refined to the end: never to be waived
+        failures.append("ICP stopped after a coarse level")
     return Verdict(icp.fitness, rmse_ratio, violation, angle, shift, tuple(failures + soft),
                    tuple(soft))
+
+
+def correction(T: np.ndarray, T_init: np.ndarray, source: ScanCloud,
+               target: ScanCloud) -> tuple[float, float]:
+    """How far refinement moved a start pose: (degrees, centroid shift as a fraction of
+    the object size)."""
+    angle = rotation_angle_deg((T @ invert(T_init))[:3, :3])
+    shift = _centroid_shift(source, T, T_init) / max(source.size, target.size)
+    return angle, shift
+
+
+def is_lost(T: np.ndarray, T_init: np.ndarray, source: ScanCloud, target: ScanCloud,
+            options: VerdictOptions, margin: float = 1.5) -> bool:
+    """Whether refinement has already moved a start `margin` times further than the
+    verdict allows: the finer levels will not bring it back."""
+    angle, shift = correction(T, T_init, source, target)
+    return (angle > margin * options.max_correction_deg
+            or shift > margin * options.max_correction_shift)
 
 
 def _centroid_shift(source: ScanCloud, T_a: np.ndarray, T_b: np.ndarray) -> float:

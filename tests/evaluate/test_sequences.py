@@ -68,3 +68,21 @@ def test_a_sequence_that_does_not_align_is_a_counted_failure(turntable, monkeypa
     row = pipelines_table([failed]).rows[0]
     assert row[3] == f"0/{failed.n_views}" and row[4] == "0/1"
     assert sequences_table([failed]).rows[0][2] == f"0/{failed.n_views}"
+
+
+def test_the_classical_pipeline_runs_without_the_turntable_prior_unless_asked(turntable,
+                                                                              monkeypatch):
+    import scanalign.evaluate.sequences as sequences
+    from scanalign.errors import RegistrationError
+
+    seen = []
+
+    def record_options(views, options, *args):
+        seen.append(options.turntable)
+        raise RegistrationError("stop here")
+
+    monkeypatch.setattr(sequences, "align_sequence", record_options)
+    plain = sequences.evaluate_sequence(turntable, classical=True)
+    ablation = sequences.evaluate_sequence(turntable, classical=True, turntable_prior=True)
+    assert seen[0] is None and seen[1] is not None
+    assert plain.estimator != ablation.estimator
