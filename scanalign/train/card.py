@@ -65,6 +65,14 @@ def build_card(run: Path, commands: list[str]) -> dict:
     }
 
 
+def _curriculum(cfg: dict) -> str:
+    start = cfg.get("curriculum_start_deg")
+    if start is None:
+        return "no curriculum (every pair from the first step)"
+    return (f"curriculum: pairs at most {start:g} degrees apart at first, widening to all pairs "
+            f"over the first {int(cfg['curriculum_fraction'] * 100)} % of the steps")
+
+
 def card_markdown(card: dict, benchmark: str = "") -> str:
     """The card as a README: how the weights were made and what they measured."""
     dataset, cfg, val = card["dataset"], card["train_config"], card["validation_at_best_step"]
@@ -79,7 +87,7 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
         f"- data: {counts}; train split `{json.dumps(train_split)}`",
         f"- network resolution {card['network_size']}, batch {cfg['batch_size']}, peak lr {cfg['lr']}, "
         f"seed {cfg['seed']}, flow detached from the pose losses for the first "
-        f"{int(cfg['detach_fraction'] * 100)} % of the steps",
+        f"{int(cfg['detach_fraction'] * 100)} % of the steps; {_curriculum(cfg)}",
         f"- steps trained: {card['steps_trained']}; these weights are the best validation at step "
         f"{card['best_step']} (lowest 3 Step AE on {cfg['val_pairs']} test pairs of unseen objects)",
         f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "
