@@ -99,7 +99,8 @@ def reconsider(result: PairResult, view0: View | ScanCloud, view1: View | ScanCl
                hypotheses: Sequence[PoseHypothesis], prefer: Callable[[np.ndarray], bool],
                options: RegisterOptions | None = None, waive: str | None = None) -> PairResult:
     """`result` with more hypotheses refined, all candidates ranked again: passing
-    verdicts first, among them those whose refined pose `prefer` accepts, then by score.
+    verdicts first, among them those whose refined pose `prefer` accepts, then those
+    that pass without a waiver, then by score.
     With `waive` (the reason), the preferred candidates' soft failures are waived."""
     options = options or RegisterOptions()
     source, target = _prepare(view0, view1)
@@ -140,6 +141,7 @@ def _rank(candidates: list[Candidate],
           prefer: Callable[[np.ndarray], bool] | None = None) -> list[Candidate]:
     def key(c: Candidate):
         preferred = prefer is None or prefer(c.icp.T_1_from_0)
-        return (not c.verdict.ok, not preferred, -c.verdict.score)
+        # A pose that passes on its own merits ranks above one whose failures were waived.
+        return (not c.verdict.ok, not preferred, bool(c.verdict.waived), -c.verdict.score)
 
     return sorted(candidates, key=key)
