@@ -284,11 +284,10 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
 
 
 def _with_step(result: PairResult, source: ScanCloud, target: ScanCloud, step: CommonStep,
-               options: AlignOptions, hypotheses: bool = True) -> PairResult:
-    """`result` reconsidered in the light of the turntable step (also started from it,
-    unless `hypotheses` is False)."""
+               options: AlignOptions) -> PairResult:
+    """`result` reconsidered in the light of the turntable step, also started from it."""
     starts = [PoseHypothesis(TURNTABLE_METHOD, step.T),
-              PoseHypothesis(FIXED_STEP_METHOD, step.T, refine=False)] if hypotheses else []
+              PoseHypothesis(FIXED_STEP_METHOD, step.T, refine=False)]
     return reconsider(result, source, target, starts,
                       lambda T: step.contains(T, source.size, options.turntable),
                       options.register, waive=f"the turntable step of {step.support} pairs")
