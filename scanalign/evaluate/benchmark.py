@@ -49,7 +49,7 @@ class BenchmarkConfig:
     out: Path = Path("data/benchmark")
     pairs: int = 240
     ranges: tuple[tuple[float, float], ...] = ((10.0, 30.0), (30.0, 60.0), (60.0, 100.0))
-    sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 5), (4, 90.0, 5))
+    sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 10), (4, 90.0, 10))
     size: tuple[int, int] = (160, 128)
     seed: int = 0
     workers: int = 2
