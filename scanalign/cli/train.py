@@ -39,6 +39,9 @@ def train_command(
     threads: Annotated[int, typer.Option(help="Torch threads (0: torch's default).")] = 0,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     resume: Annotated[bool, typer.Option(help="Continue the run in --out exactly.")] = False,
+    init: Annotated[Path | None, typer.Option(
+        help="Start from these weights (.safetensors of the same architecture) instead of "
+             "a random initialisation: fine-tuning, with a fresh optimizer and schedule.")] = None,
     curriculum_start: Annotated[float, typer.Option(
         help="Curriculum: train first on pairs at most this many degrees apart, widening to "
              "all pairs over --curriculum-fraction of the steps; 0 turns it off.")] = 30.0,
@@ -64,7 +67,7 @@ def train_command(
                       lr=lr, seed=seed, val_every=val_every, val_pairs=val_pairs,
                       train_pairs=train_pairs,
                       checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
-                      resume=resume, device=device,
+                      resume=resume, init=init, device=device,
                       curriculum_start_deg=curriculum_start or None,
                       curriculum_fraction=curriculum_fraction, detach_fraction=detach_fraction)
     with make_progress() as progress:

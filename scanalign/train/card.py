@@ -62,7 +62,21 @@ def build_card(run: Path, commands: list[str]) -> dict:
                     "torch": torch.__version__, "device": "cpu"},
         "validation_at_best_step": next(r["validation"] for r in validations if r["step"] == best_step),
         "validation_curve": [{"step": r["step"], **r["validation"]} for r in validations],
+        "initialised_from": _parent(config.get("init")),
     }
+
+
+def _parent(init: str | None) -> dict | None:
+    """What a fine-tuning run started from: the weights file, its step, and the wall time
+    of the run that made it (when its metrics.jsonl lies beside it)."""
+    if init is None:
+        return None
+    path = Path(init)
+    log = path.parent / "metrics.jsonl"
+    records = [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
+    return {"weights": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+            "step": int(read_metadata(path)["step"]),
+            "wall_time_s": wall_time_s(records) if records else None}
 
 
 def _curriculum(cfg: dict) -> str:
@@ -71,6 +85,15 @@ def _curriculum(cfg: dict) -> str:
         return "no curriculum (every pair from the first step)"
     return (f"curriculum: pairs at most {start:g} degrees apart at first, widening to all pairs "
             f"over the first {int(cfg['curriculum_fraction'] * 100)} % of the steps")
+
+
+def _parent_lines(parent: dict | None) -> list[str]:
+    if parent is None:
+        return []
+    hours = "" if parent["wall_time_s"] is None else f", {parent['wall_time_s'] / 3600:.2f} h of training"
+    return [f"- fine-tuned from `{parent['weights']}` (step {parent['step']}{hours}; "
+            f"sha256 `{parent['sha256'][:16]}...`): steps, wall time and curve above are "
+            "the fine-tuning run's"]
 
 
 def card_markdown(card: dict, benchmark: str = "") -> str:
@@ -91,7 +114,8 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
         f"- steps trained: {card['steps_trained']}; these weights are the best validation at step "
         f"{card['best_step']} (lowest 3 Step AE on {cfg['val_pairs']} test pairs of unseen objects)",
         f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "
-        f"({card['machine']['platform']}, torch {card['machine']['torch']}), no GPU", "",
+        f"({card['machine']['platform']}, torch {card['machine']['torch']}), no GPU",
+        *_parent_lines(card.get("initialised_from")), "",
         "## Validation at the best step (test split, unseen objects, network resolution)", "",
         "| figure | value |", "| --- | --- |",
         *[f"| {k} | {v} |" for k, v in val.items()], "",

@@ -20,7 +20,7 @@ from scanalign.io.atomic import write_bytes, write_json
 from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.losses import LossWeights, flow2pose_loss
-from scanalign.net.weights import save_weights
+from scanalign.net.weights import load_weights, save_weights
 from scanalign.train.checkpoint import load_checkpoint, save_checkpoint
 from scanalign.train.data import PairDataset, network_inputs
 from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
@@ -52,6 +52,7 @@ class TrainConfig:
     workers: int = 1
     threads: int = 0
     resume: bool = False
+    init: Path | None = None
     device: str = "auto"
     flow: InvNetConfig = field(default_factory=InvNetConfig)
     pose: PoseNetConfig = field(default_factory=PoseNetConfig)
@@ -59,6 +60,7 @@ class TrainConfig:
     def to_json(self) -> dict:
         d = asdict(self)
         d["data"], d["out"] = str(self.data), str(self.out)
+        d["init"] = None if self.init is None else str(self.init)
         return d
 
 
@@ -113,6 +115,9 @@ class Trainer:
         self.val_set = _optional_val_set(cfg)
         self.order, self.pool = curriculum(self.train_set.step_angles_deg(), cfg)
         self.model = Flow2PoseNet(cfg.flow, cfg.pose).to(self.ctx.device)
+        if cfg.init is not None and not cfg.resume:
+            # Fine-tuning: the weights of an earlier run, a fresh optimizer and schedule.
+            load_weights(cfg.init, self.model, self.ctx.device)
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(

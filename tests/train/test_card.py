@@ -18,3 +18,14 @@ def test_card_is_built_from_the_run_files(tiny_dataset, tmp_path):
     assert len(card["sha256"]) == 64 and card["network_size"] == "64x48"
     text = card_markdown(card, "| a | b |")
     assert "scanalign train --steps 2" in text and card["sha256"] in text and text.endswith("| a | b |\n")
+    assert card["initialised_from"] is None and "fine-tuned" not in text
+
+
+def test_card_of_a_fine_tuning_run_names_its_parent(tiny_dataset, tmp_path):
+    parent = train(tiny_config(tiny_dataset, tmp_path / "parent", steps=3, val_every=3))
+    tuned = train(tiny_config(tiny_dataset, tmp_path / "tuned", steps=2, val_every=2,
+                              init=parent / "best.safetensors"))
+    card = build_card(tuned, ["scanalign train --init ..."])
+    origin = card["initialised_from"]
+    assert origin["step"] == 3 and origin["wall_time_s"] > 0 and len(origin["sha256"]) == 64
+    assert "fine-tuned from" in card_markdown(card)

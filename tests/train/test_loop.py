@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 from scanalign.cli.main import app
 from scanalign.errors import InputError
-from scanalign.net.weights import load_weights
+from scanalign.net.flow2pose import Flow2PoseNet
+from scanalign.net.weights import load_weights, save_weights
 from scanalign.train.loop import curriculum, train
 from scanalign.train.sampler import batch_indices
 from tests.train.conftest import tiny_config
@@ -65,6 +66,26 @@ def test_a_second_run_into_the_same_folder_is_refused(tiny_dataset, tmp_path):
     train(tiny_config(tiny_dataset, tmp_path / "run", steps=1))
     with pytest.raises(InputError, match="previous run"):
         train(tiny_config(tiny_dataset, tmp_path / "run", steps=1))
+
+
+def test_init_starts_from_given_weights(tiny_dataset, tmp_path):
+    first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=3))
+    # lr 0: one step leaves the weights as they were loaded.
+    tuned = train(tiny_config(tiny_dataset, tmp_path / "tuned", steps=1, lr=0.0,
+                              init=first / "last.safetensors"))
+    start, end = load_file(first / "last.safetensors"), load_file(tuned / "last.safetensors")
+    assert start.keys() == end.keys()
+    assert all(torch.equal(start[k], end[k]) for k in start)
+    scratch = load_file(train(tiny_config(tiny_dataset, tmp_path / "scratch", steps=1,
+                                          lr=0.0)) / "last.safetensors")
+    assert not all(torch.equal(start[k], scratch[k]) for k in start)
+
+
+def test_init_from_another_architecture_is_refused(tiny_dataset, tmp_path):
+    other = tmp_path / "other.safetensors"
+    save_weights(Flow2PoseNet(), other, {})
+    with pytest.raises(InputError, match="other.safetensors"):
+        train(tiny_config(tiny_dataset, tmp_path / "run", steps=1, init=other))
 
 
 def test_batches_depend_only_on_the_step():
