@@ -90,8 +90,10 @@ def register_pair(view0: View | ScanCloud, view1: View | ScanCloud,
     fallback = not ranked or (not ranked[0].verdict.ok and options.fallback)
     if fallback:
         T_global = fpfh_ransac(source, target, options.global_)
+        # The last resort is refined to the end: RANSAC's coarse pose often needs ICP to
+        # move it far, which would count as lost for a network start.
         ranked = _rank([*ranked, _refine(PoseHypothesis(GLOBAL_METHOD, T_global), source, target,
-                                         options)])
+                                         options, stop_lost=False)])
     return PairResult(tuple(ranked), fallback)
 
 
@@ -123,11 +125,13 @@ def _prepare(view0: View | ScanCloud, view1: View | ScanCloud) -> tuple[ScanClou
 
 
 def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
-            options: RegisterOptions) -> Candidate:
+            options: RegisterOptions, stop_lost: bool = True) -> Candidate:
+    """ICP from the hypothesis (stopped after the coarse level when `stop_lost` and the
+    start is informative and already lost) and its verdict."""
     T_init = np.asarray(hypothesis.T_1_from_0, dtype=np.float64)
     if hypothesis.refine:
         keep_going = None
-        if hypothesis.informative:
+        if hypothesis.informative and stop_lost:
             def keep_going(T):
                 return not is_lost(T, T_init, source, target, options.verdict)
         icp = refine_icp(source, target, T_init, options.icp, keep_going)
