@@ -87,13 +87,27 @@ def _curriculum(cfg: dict) -> str:
             f"over the first {int(cfg['curriculum_fraction'] * 100)} % of the steps")
 
 
+def run_logs(run: Path, card: dict) -> list[tuple[Path, str]]:
+    """(file, name beside the card): the run's metrics log and config, and its parent's
+    (prefixed parent_) when it was fine-tuned from a run whose files are at hand."""
+    logs = [(run / "metrics.jsonl", "metrics.jsonl"), (run / "config.json", "train_config.json")]
+    parent = card.get("initialised_from")
+    if parent is not None:
+        folder = Path(parent["weights"]).parent
+        logs += [(folder / name, f"parent_{target}") for name, target in
+                 (("metrics.jsonl", "metrics.jsonl"), ("config.json", "train_config.json"))
+                 if (folder / name).is_file()]
+    return logs
+
+
 def _parent_lines(parent: dict | None) -> list[str]:
     if parent is None:
         return []
     hours = "" if parent["wall_time_s"] is None else f", {parent['wall_time_s'] / 3600:.2f} h of training"
     return [f"- fine-tuned from `{parent['weights']}` (step {parent['step']}{hours}; "
             f"sha256 `{parent['sha256'][:16]}...`): steps, wall time and curve above are "
-            "the fine-tuning run's"]
+            "the fine-tuning run's; the parent run's log and config are `parent_metrics.jsonl` "
+            "and `parent_train_config.json`"]
 
 
 def card_markdown(card: dict, benchmark: str = "") -> str:
@@ -114,7 +128,8 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
         f"- steps trained: {card['steps_trained']}; these weights are the best validation at step "
         f"{card['best_step']} (lowest 3 Step AE on {cfg['val_pairs']} test pairs of unseen objects)",
         f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "
-        f"({card['machine']['platform']}, torch {card['machine']['torch']}), no GPU",
+        f"({card['machine']['platform']}, torch {card['machine']['torch']}), no GPU; "
+        "the run's full log and config: `metrics.jsonl`, `train_config.json`",
         *_parent_lines(card.get("initialised_from")), "",
         "## Validation at the best step (test split, unseen objects, network resolution)", "",
         "| figure | value |", "| --- | --- |",
@@ -142,6 +157,9 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with atomic_path(args.out / WEIGHTS_NAME) as tmp:
         shutil.copyfile(args.run / "best.safetensors", tmp)
+    for source, name in run_logs(args.run, card):
+        with atomic_path(args.out / name) as tmp:
+            shutil.copyfile(source, tmp)
     write_json(args.out / "card.json", card)
     benchmark = args.benchmark.read_text() if args.benchmark is not None else ""
     with atomic_path(args.out / "README.md") as tmp:

@@ -1,4 +1,4 @@
-from scanalign.train.card import build_card, card_markdown, wall_time_s
+from scanalign.train.card import build_card, card_markdown, run_logs, wall_time_s
 from scanalign.train.loop import train
 from tests.train.conftest import tiny_config
 
@@ -29,3 +29,6 @@ def test_card_of_a_fine_tuning_run_names_its_parent(tiny_dataset, tmp_path):
     origin = card["initialised_from"]
     assert origin["step"] == 3 and origin["wall_time_s"] > 0 and len(origin["sha256"]) == 64
     assert "fine-tuned from" in card_markdown(card)
+    names = [name for _, name in run_logs(tuned, card)]
+    assert names == ["metrics.jsonl", "train_config.json", "parent_metrics.jsonl",
+                     "parent_train_config.json"]
