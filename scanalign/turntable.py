@@ -44,11 +44,6 @@ def step_difference(T_a: np.ndarray, T_b: np.ndarray, size: float) -> tuple[floa
     return angle, shift
 
 
-def agrees(T_a: np.ndarray, T_b: np.ndarray, size: float, options: TurntableOptions) -> bool:
-    angle, shift = step_difference(T_a, T_b, size)
-    return angle < options.agree_deg and shift < options.agree_shift
-
-
 @dataclass(frozen=True)
 class CommonStep:
     """The step of a turntable: T (4, 4) T_next_from_prev, agreed by `support` pairs
@@ -79,8 +74,9 @@ def common_step(steps: Sequence[np.ndarray], size: float,
     options = options or TurntableOptions()
     if len(steps) < 2:
         return None
-    support = [[step_difference(T, other, size)[0] for other in steps
-                if agrees(T, other, size, options)] for T in steps]
+    # support[i]: rotation differences of the steps that agree with step i
+    support = [[angle for angle, shift in (step_difference(T, other, size) for other in steps)
+                if angle < options.agree_deg and shift < options.agree_shift] for T in steps]
     # Most supporters first; among equals the one closest to its supporters (the medoid).
     best = min(range(len(steps)), key=lambda i: (-len(support[i]), sum(support[i])))
     if len(support[best]) < max(options.min_support, math.ceil(len(steps) / 2)):

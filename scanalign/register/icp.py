@@ -10,7 +10,7 @@ import numpy as np
 import open3d as o3d
 
 from scanalign.register.cloud import ScanCloud
-from scanalign.register.options import IcpOptions
+from scanalign.register.options import IcpOptions, IcpStage
 
 _reg = o3d.pipelines.registration
 
@@ -52,10 +52,10 @@ def level_distance(distance: float, size: float, spacing: float, options: IcpOpt
     return max(distance * size, options.spacing_factor * spacing)
 
 
-def _finest_level(source: ScanCloud, target: ScanCloud, options: IcpOptions):
-    """(voxel, correspondence distance) of the last ICP level, in scene units."""
+def _level(stage: IcpStage, source: ScanCloud, target: ScanCloud,
+           options: IcpOptions) -> tuple[float, float]:
+    """(voxel, correspondence distance) of an ICP level, in scene units."""
     size = max(source.size, target.size)
-    stage = options.stages[-1]
     spacing = max(source.spacing, target.spacing)
     return stage.voxel * size, level_distance(stage.distance, size, spacing, options)
 
@@ -63,7 +63,7 @@ def _finest_level(source: ScanCloud, target: ScanCloud, options: IcpOptions):
 def evaluate_pose(source: ScanCloud, target: ScanCloud, T: np.ndarray,
                   options: IcpOptions) -> IcpResult:
     """The fit of T_1_from_0 as it is (no iteration), measured as at ICP's last level."""
-    voxel, distance = _finest_level(source, target, options)
+    voxel, distance = _level(options.stages[-1], source, target, options)
     T = np.asarray(T, dtype=np.float64)
     result = _reg.evaluate_registration(source.at(voxel), target.at(voxel), distance, T)
     return IcpResult(T.copy(), result.fitness, result.inlier_rmse, distance,
@@ -78,13 +78,10 @@ def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
     keep_going(T) after each level but the last: False stops there (completed=False),
     so a start that is already lost does not pay for the fine levels, which cost most.
     """
-    size = max(source.size, target.size)
-    spacing = max(source.spacing, target.spacing)
     T = np.asarray(T_init, dtype=np.float64)
     estimation = _reg.TransformationEstimationPointToPlane()
     for level, stage in enumerate(options.stages):
-        voxel = stage.voxel * size
-        distance = level_distance(stage.distance, size, spacing, options)
+        voxel, distance = _level(stage, source, target, options)
         criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, stage.iterations)
         result = _reg.registration_icp(source.at(voxel), target.at(voxel), distance, T,
                                        estimation, criteria)

@@ -113,7 +113,10 @@ class Trainer:
         self.train_set = PairDataset(cfg.data, "train", cfg.size, limit=cfg.train_pairs,
                                      swap_views=True)
         self.val_set = _optional_val_set(cfg)
-        self.order, self.pool = curriculum(self.train_set.step_angles_deg(), cfg)
+        # Without a curriculum the angles do not matter: skip reading every data JSON.
+        angles = (self.train_set.step_angles_deg() if cfg.curriculum_start_deg is not None
+                  else np.zeros(len(self.train_set)))
+        self.order, self.pool = curriculum(angles, cfg)
         self.model = Flow2PoseNet(cfg.flow, cfg.pose).to(self.ctx.device)
         if cfg.init is not None and not cfg.resume:
             # Fine-tuning: the weights of an earlier run, a fresh optimizer and schedule.
