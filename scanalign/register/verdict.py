@@ -12,6 +12,13 @@ from scanalign.register.cloud import ScanCloud
 from scanalign.register.icp import IcpResult
 from scanalign.register.options import VerdictOptions
 
+VISIBILITY_WEIGHT = 3
+"""How much more the visibility violation counts in the score than fitness and RMSE:
+a wrong pose on a symmetric object often fits as well as the right one, but puts
+points where the other camera saw free space. Measured with every candidate refined
+on 240 inconsistent-light pairs of training objects: the right candidate ranks first
+on 217 pairs with weight 3, 216 with weight 1; weight 10 gains nothing more."""
+
 
 @dataclass(frozen=True)
 class Verdict:
@@ -54,7 +61,8 @@ class Verdict:
     @property
     def score(self) -> float:
         """Ranks candidates: high fitness, low RMSE, few visibility violations (0..1)."""
-        return self.fitness * max(0.0, 1.0 - self.rmse_ratio) * (1.0 - self.violation)
+        return (self.fitness * max(0.0, 1.0 - self.rmse_ratio)
+                * (1.0 - self.violation) ** VISIBILITY_WEIGHT)
 
 
 def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanCloud,

@@ -6,7 +6,7 @@ import pytest
 from scanalign.geometry.transforms import invert
 from scanalign.register.icp import refine_icp
 from scanalign.register.options import IcpOptions, VerdictOptions
-from scanalign.register.verdict import judge, visibility_violation
+from scanalign.register.verdict import Verdict, judge, visibility_violation
 from tests.register.scenes import cloud_pair, gt_T_1_from_0, perturbed
 
 
@@ -68,3 +68,13 @@ class TestJudge:
         assert icp.fitness == 0
         assert not verdict.ok
         assert verdict.score == 0
+
+
+def test_score_prefers_a_clean_fit_to_a_fuller_one_that_contradicts_the_views():
+    """A wrong pose on a symmetric object fits more points but puts some where the other
+    camera saw free space; the score must rank the consistent pose first."""
+    fuller = Verdict(fitness=1.0, rmse_ratio=0.3, violation=0.1, correction_deg=None,
+                     correction_shift=None, failures=())
+    clean = Verdict(fitness=0.8, rmse_ratio=0.3, violation=0.0, correction_deg=None,
+                    correction_shift=None, failures=())
+    assert clean.score > fuller.score
