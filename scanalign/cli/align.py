@@ -27,7 +27,8 @@ class ColorBy(str, Enum):
     view = "view"
 
 
-POSE_HYPOTHESES = {PoseChoice.best: ("3step", "procrustes"), PoseChoice.three_step: ("3step",),
+# best: None, the estimator's default order (register.network.DEFAULT_HYPOTHESES)
+POSE_HYPOTHESES = {PoseChoice.best: None, PoseChoice.three_step: ("3step",),
                    PoseChoice.procrustes: ("procrustes",), PoseChoice.none: ()}
 
 
@@ -36,7 +37,7 @@ def align_command(
     scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
     pose: Annotated[PoseChoice, typer.Option(
-        help="Network pose(s) that start ICP: best = 3step and procrustes, the better kept; "
+        help="Network pose(s) that start ICP: best = procrustes, then 3step if that fails; "
              "none = classical FPFH + RANSAC only.")] = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: the shipped weights_train/.")] = None,
@@ -104,9 +105,10 @@ def _load(scans: Path, depth_scale: float):
     return read_sequence(scans).views
 
 
-def _estimator(weights: Path | None, methods: tuple[str, ...]):
-    """The network's hypotheses per pair, or none (classical pipeline)."""
-    if not methods:
+def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
+    """The network's hypotheses per pair (methods None: its default ones), or none
+    (methods empty: the classical pipeline)."""
+    if methods == ():
         return lambda view0, view1: []
     from scanalign.register.network import NetworkPoseEstimator, default_weights
 
@@ -114,6 +116,8 @@ def _estimator(weights: Path | None, methods: tuple[str, ...]):
     if weights is None and not path.is_file():
         raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
     estimator = NetworkPoseEstimator(path)
+    if methods is None:
+        return estimator.hypotheses
     return lambda view0, view1: estimator.hypotheses(view0, view1, methods)
 
 

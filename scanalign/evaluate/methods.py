@@ -3,7 +3,8 @@
 - net-1step, net-3step, net-procrustes: Flow2PoseNet's poses, mapped to raw coordinates
   (register.network); each also `+icp`: coarse-to-fine point-to-plane ICP from it.
 - scanalign: what `align` does for each pair (register.register_pair): ICP from the
-  network's 3step and procrustes poses, the verdicts, FPFH + RANSAC when both fail.
+  network's procrustes pose, from its 3step pose when that fails its verdict, FPFH +
+  RANSAC when both fail.
 - fpfh-ransac+icp: FPFH features + seeded RANSAC (register.global_registration), then ICP:
   the classical global registration, with the same ICP as scanalign's.
 - icp: ICP from the identity.
@@ -38,12 +39,15 @@ from scanalign.register import (
 )
 from scanalign.register.global_registration import ransac
 from scanalign.register.icp import refine_icp
-from scanalign.register.network import NetworkEstimate, NetworkPoseEstimator, default_weights
+from scanalign.register.network import (
+    DEFAULT_HYPOTHESES,
+    NetworkEstimate,
+    NetworkPoseEstimator,
+    default_weights,
+)
 from scanalign.scan import View
 
 NETWORK_POSES = ("1step", "3step", "procrustes")
-ALIGN_HYPOTHESES = ("3step", "procrustes")
-"""The network poses `align` starts ICP from (NetworkPoseEstimator.hypotheses' default)."""
 SIFT_RATIO = 0.8
 MIN_SIFT_MATCHES = 6
 MIN_RANSAC_INLIERS = 4
@@ -159,7 +163,7 @@ def _then_icp(start: Callable[[PairContext], np.ndarray]) -> Callable[[PairConte
 
 def _scanalign(context: PairContext) -> np.ndarray:
     estimate = context.network()
-    hypotheses = [PoseHypothesis(f"net-{name}", estimate.poses[name]) for name in ALIGN_HYPOTHESES]
+    hypotheses = [PoseHypothesis(f"net-{name}", estimate.poses[name]) for name in DEFAULT_HYPOTHESES]
     source, target = context.clouds()
     options = RegisterOptions(global_=GlobalOptions(seed=context.seed))
     return register_pair(source, target, hypotheses, options).T_1_from_0

@@ -20,6 +20,10 @@ from scanalign.scan import View
 
 WEIGHTS_ENV = "SCANALIGN_WEIGHTS"
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights_train" / "flow2pose.safetensors"
+DEFAULT_HYPOTHESES = ("procrustes", "3step")
+"""The network poses that start ICP, the better-measured first (Procrustes is within 5
+degrees on more benchmark pairs than 3 Step); register_pair tries 3 Step only when ICP
+from Procrustes fails its verdict."""
 
 
 def default_weights() -> Path:
@@ -66,7 +70,8 @@ class NetworkPoseEstimator:
         flow = flow_to_full(flow_net, pair.crop, view0.shape)
         return NetworkEstimate(poses, flow, view0.mask)
 
-    def hypotheses(self, view0: View, view1: View, methods=("3step", "procrustes")) -> list[PoseHypothesis]:
+    def hypotheses(self, view0: View, view1: View,
+                   methods: tuple[str, ...] = DEFAULT_HYPOTHESES) -> list[PoseHypothesis]:
         """ICP start poses from the network, best-measured method first."""
         estimate = self.estimate(view0, view1)
         return [PoseHypothesis(f"net-{name}", estimate.poses[name]) for name in methods]
