@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from scanalign.io.paths import readable
 from scanalign.register import (
     GlobalOptions,
     IcpOptions,
@@ -56,7 +57,7 @@ MIN_RANSAC_INLIERS = 4
 def load_network(weights: Path | None) -> tuple[NetworkPoseEstimator | None, Path]:
     """(the network, or None when there is no weights file, and the path looked at);
     weights None: $SCANALIGN_WEIGHTS or the shipped weights."""
-    path = Path(weights) if weights is not None else default_weights()
+    path = readable(Path(weights) if weights is not None else default_weights())
     return (NetworkPoseEstimator(path) if path.is_file() else None), path
 
 
