@@ -15,7 +15,6 @@ import hashlib
 import json
 import os
 import platform
-import shutil
 from pathlib import Path
 
 import torch
@@ -62,21 +61,32 @@ def build_card(run: Path, commands: list[str]) -> dict:
                     "torch": torch.__version__, "device": "cpu"},
         "validation_at_best_step": next(r["validation"] for r in validations if r["step"] == best_step),
         "validation_curve": [{"step": r["step"], **r["validation"]} for r in validations],
-        "initialised_from": _parent(config.get("init")),
+        "initialised_from": _lineage(config.get("init")),
     }
 
 
-def _parent(init: str | None) -> dict | None:
-    """What a fine-tuning run started from: the weights file, its step, and the wall time
-    of the run that made it (when its metrics.jsonl lies beside it)."""
-    if init is None:
-        return None
-    path = Path(init)
-    log = path.parent / "metrics.jsonl"
-    records = [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
-    return {"weights": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-            "step": int(read_metadata(path)["step"]),
-            "wall_time_s": wall_time_s(records) if records else None}
+RUN_CONFIGS = ("config.json", "train_config.json")
+"""Where a run's config lies beside its weights: a run folder, or a shipped card's folder."""
+
+
+def _lineage(init: str | None) -> list[dict]:
+    """What a fine-tuning run started from, nearest first, followed through each parent's
+    own config for as long as its files are at hand: the weights file, its sha256 and
+    step, the wall time of the run that made it (None without its metrics.jsonl) and
+    that run's folder."""
+    ancestors = []
+    while init is not None:
+        path = Path(init)
+        folder = path.parent
+        log = folder / "metrics.jsonl"
+        records = [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
+        ancestors.append({"weights": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                          "step": int(read_metadata(path)["step"]),
+                          "wall_time_s": wall_time_s(records) if records else None,
+                          "folder": str(folder)})
+        config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
+        init = json.loads(config.read_text()).get("init") if config is not None else None
+    return ancestors
 
 
 def _curriculum(cfg: dict) -> str:
@@ -88,26 +98,37 @@ def _curriculum(cfg: dict) -> str:
 
 
 def run_logs(run: Path, card: dict) -> list[tuple[Path, str]]:
-    """(file, name beside the card): the run's metrics log and config, and its parent's
-    (prefixed parent_) when it was fine-tuned from a run whose files are at hand."""
+    """(file, name beside the card): the run's metrics log and config, and those of each
+    run it was fine-tuned from whose files are at hand (prefixed parent_, parent_parent_,
+    ...)."""
     logs = [(run / "metrics.jsonl", "metrics.jsonl"), (run / "config.json", "train_config.json")]
-    parent = card.get("initialised_from")
-    if parent is not None:
-        folder = Path(parent["weights"]).parent
-        logs += [(folder / name, f"parent_{target}") for name, target in
-                 (("metrics.jsonl", "metrics.jsonl"), ("config.json", "train_config.json"))
-                 if (folder / name).is_file()]
+    for generation, ancestor in enumerate(card["initialised_from"], start=1):
+        folder = Path(ancestor["folder"])
+        config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
+        prefix = "parent_" * generation
+        logs += [(source, prefix + target) for source, target in
+                 ((folder / "metrics.jsonl", "metrics.jsonl"), (config, "train_config.json"))
+                 if source is not None and source.is_file()]
     return logs
 
 
-def _parent_lines(parent: dict | None) -> list[str]:
-    if parent is None:
-        return []
-    hours = "" if parent["wall_time_s"] is None else f", {parent['wall_time_s'] / 3600:.2f} h of training"
-    return [f"- fine-tuned from `{parent['weights']}` (step {parent['step']}{hours}; "
-            f"sha256 `{parent['sha256'][:16]}...`): steps, wall time and curve above are "
-            "the fine-tuning run's; the parent run's log and config are `parent_metrics.jsonl` "
-            "and `parent_train_config.json`"]
+def _lineage_lines(card: dict) -> list[str]:
+    ancestors = card["initialised_from"]
+    lines = []
+    for generation, ancestor in enumerate(ancestors, start=1):
+        hours = ("" if ancestor["wall_time_s"] is None
+                 else f", {ancestor['wall_time_s'] / 3600:.2f} h of training")
+        prefix = "parent_" * generation
+        lines.append(f"- {'fine-tuned from' if generation == 1 else 'which was fine-tuned from'} "
+                     f"`{ancestor['weights']}` (step {ancestor['step']}{hours}; sha256 "
+                     f"`{ancestor['sha256'][:16]}...`; log and config `{prefix}metrics.jsonl`, "
+                     f"`{prefix}train_config.json`)")
+    if ancestors:
+        before = sum(a["wall_time_s"] or 0.0 for a in ancestors)
+        lines.append(f"- steps, wall time and curve above are the last run's; the runs before "
+                     f"it add {before / 3600:.2f} h ({(before + card['wall_time_s']) / 3600:.2f} h "
+                     "of training in all)")
+    return lines
 
 
 def card_markdown(card: dict, benchmark: str = "") -> str:
@@ -130,7 +151,7 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
         f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "
         f"({card['machine']['platform']}, torch {card['machine']['torch']}), no GPU; "
         "the run's full log and config: `metrics.jsonl`, `train_config.json`",
-        *_parent_lines(card.get("initialised_from")), "",
+        *_lineage_lines(card), "",
         "## Validation at the best step (test split, unseen objects, network resolution)", "",
         "| figure | value |", "| --- | --- |",
         *[f"| {k} | {v} |" for k, v in val.items()], "",
@@ -154,12 +175,14 @@ def main() -> None:
     parser.add_argument("--benchmark", type=Path, default=None, help="results.md of the benchmark")
     args = parser.parse_args()
     card = build_card(args.run, args.command)
+    # Everything is read before anything is written: a parent may live in `out` itself
+    # (fine-tuned from the shipped weights), and its log would be overwritten.
+    files = {args.out / WEIGHTS_NAME: (args.run / "best.safetensors").read_bytes(),
+             **{args.out / name: source.read_bytes() for source, name in run_logs(args.run, card)}}
     args.out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out / WEIGHTS_NAME) as tmp:
-        shutil.copyfile(args.run / "best.safetensors", tmp)
-    for source, name in run_logs(args.run, card):
-        with atomic_path(args.out / name) as tmp:
-            shutil.copyfile(source, tmp)
+    for target, content in files.items():
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(content)
     write_json(args.out / "card.json", card)
     benchmark = args.benchmark.read_text() if args.benchmark is not None else ""
     with atomic_path(args.out / "README.md") as tmp:

@@ -1,4 +1,7 @@
+import sys
+
 from scanalign.train.card import build_card, card_markdown, run_logs, wall_time_s
+from scanalign.train.card import main as card_main
 from scanalign.train.loop import train
 from tests.train.conftest import tiny_config
 
@@ -18,7 +21,7 @@ def test_card_is_built_from_the_run_files(tiny_dataset, tmp_path):
     assert len(card["sha256"]) == 64 and card["network_size"] == "64x48"
     text = card_markdown(card, "| a | b |")
     assert "scanalign train --steps 2" in text and card["sha256"] in text and text.endswith("| a | b |\n")
-    assert card["initialised_from"] is None and "fine-tuned" not in text
+    assert card["initialised_from"] == [] and "fine-tuned" not in text
 
 
 def test_card_of_a_fine_tuning_run_names_its_parent(tiny_dataset, tmp_path):
@@ -26,9 +29,40 @@ def test_card_of_a_fine_tuning_run_names_its_parent(tiny_dataset, tmp_path):
     tuned = train(tiny_config(tiny_dataset, tmp_path / "tuned", steps=2, val_every=2,
                               init=parent / "best.safetensors"))
     card = build_card(tuned, ["scanalign train --init ..."])
-    origin = card["initialised_from"]
+    [origin] = card["initialised_from"]
     assert origin["step"] == 3 and origin["wall_time_s"] > 0 and len(origin["sha256"]) == 64
     assert "fine-tuned from" in card_markdown(card)
     names = [name for _, name in run_logs(tuned, card)]
     assert names == ["metrics.jsonl", "train_config.json", "parent_metrics.jsonl",
                      "parent_train_config.json"]
+
+
+def test_card_follows_the_whole_lineage_of_fine_tuning(tiny_dataset, tmp_path):
+    first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=3, val_every=3))
+    second = train(tiny_config(tiny_dataset, tmp_path / "second", steps=2, val_every=2,
+                               init=first / "best.safetensors"))
+    third = train(tiny_config(tiny_dataset, tmp_path / "third", steps=2, val_every=2,
+                              init=second / "best.safetensors"))
+    card = build_card(third, ["scanalign train --init ..."])
+    assert [a["step"] for a in card["initialised_from"]] == [2, 3]
+    assert [a["folder"] for a in card["initialised_from"]] == [str(second), str(first)]
+    sources = dict((name, source) for source, name in run_logs(third, card))
+    assert sources["parent_parent_metrics.jsonl"] == first / "metrics.jsonl"
+    assert sources["parent_train_config.json"] == second / "config.json"
+    assert "which was fine-tuned from" in card_markdown(card)
+
+
+def test_card_written_over_the_weights_it_was_fine_tuned_from_keeps_the_parent_logs(
+        tiny_dataset, tmp_path, monkeypatch):
+    shipped = tmp_path / "weights_train"
+    first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=3, val_every=3))
+    monkeypatch.setattr(sys, "argv", ["card", str(first), str(shipped), "--command", "a"])
+    card_main()
+    second = train(tiny_config(tiny_dataset, tmp_path / "second", steps=2, val_every=2,
+                               init=shipped / "flow2pose.safetensors"))
+    monkeypatch.setattr(sys, "argv", ["card", str(second), str(shipped), "--command", "b"])
+    card_main()
+    assert (shipped / "parent_metrics.jsonl").read_bytes() == (first / "metrics.jsonl").read_bytes()
+    assert (shipped / "metrics.jsonl").read_bytes() == (second / "metrics.jsonl").read_bytes()
+    assert ((shipped / "flow2pose.safetensors").read_bytes()
+            == (second / "best.safetensors").read_bytes())
