@@ -40,7 +40,9 @@ def wall_time_s(records: list[dict]) -> float:
     return round(total + segment, 1)
 
 
-def build_card(run: Path, commands: list[str]) -> dict:
+def build_card(run: Path, commands: list[str], lineage: list[dict] | None = None) -> dict:
+    """The card of RUN's best weights; lineage: the runs it was fine-tuned from as an
+    earlier card recorded them (None: followed from the run's config)."""
     config = json.loads((run / "config.json").read_text())
     records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line]
     validations = [r for r in records if "validation" in r]
@@ -61,7 +63,7 @@ def build_card(run: Path, commands: list[str]) -> dict:
                     "torch": torch.__version__, "device": "cpu"},
         "validation_at_best_step": next(r["validation"] for r in validations if r["step"] == best_step),
         "validation_curve": [{"step": r["step"], **r["validation"]} for r in validations],
-        "initialised_from": _lineage(config.get("init")),
+        "initialised_from": _lineage(config.get("init")) if lineage is None else lineage,
     }
 
 
@@ -167,6 +169,16 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+def _shipped_card(out: Path, weights: Path) -> dict | None:
+    """out/card.json when it describes these very weights (same sha256), else None."""
+    path = out / "card.json"
+    if not path.is_file():
+        return None
+    card = json.loads(path.read_text())
+    same = card.get("sha256") == hashlib.sha256(weights.read_bytes()).hexdigest()
+    return card if same else None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
@@ -174,11 +186,20 @@ def main() -> None:
     parser.add_argument("--command", action="append", default=[], help="a command that made it")
     parser.add_argument("--benchmark", type=Path, default=None, help="results.md of the benchmark")
     args = parser.parse_args()
-    card = build_card(args.run, args.command)
+    shipped = _shipped_card(args.out, args.run / "best.safetensors")
+    if shipped is None:
+        card = build_card(args.run, args.command)
+        logs = run_logs(args.run, card)
+    else:
+        # The card of weights already shipped in `out` is written again (new commands or
+        # benchmark): their parent may have been the file they replaced, so the lineage
+        # and the ancestors' logs already beside them are kept.
+        card = build_card(args.run, args.command, shipped["initialised_from"])
+        logs = run_logs(args.run, {**card, "initialised_from": []})
     # Everything is read before anything is written: a parent may live in `out` itself
     # (fine-tuned from the shipped weights), and its log would be overwritten.
     files = {args.out / WEIGHTS_NAME: (args.run / "best.safetensors").read_bytes(),
-             **{args.out / name: source.read_bytes() for source, name in run_logs(args.run, card)}}
+             **{args.out / name: source.read_bytes() for source, name in logs}}
     args.out.mkdir(parents=True, exist_ok=True)
     for target, content in files.items():
         with atomic_path(target) as tmp:

@@ -1,3 +1,4 @@
+import json
 import sys
 
 from scanalign.train.card import build_card, card_markdown, run_logs, wall_time_s
@@ -66,3 +67,10 @@ def test_card_written_over_the_weights_it_was_fine_tuned_from_keeps_the_parent_l
     assert (shipped / "metrics.jsonl").read_bytes() == (second / "metrics.jsonl").read_bytes()
     assert ((shipped / "flow2pose.safetensors").read_bytes()
             == (second / "best.safetensors").read_bytes())
+    # Written again (say, with a benchmark): the lineage and the parent's log stay right
+    # although the parent's weights and log in `shipped` were replaced by the second run's.
+    monkeypatch.setattr(sys, "argv", ["card", str(second), str(shipped), "--command", "b"])
+    card_main()
+    [parent] = json.loads((shipped / "card.json").read_text())["initialised_from"]
+    assert parent["step"] == 3
+    assert (shipped / "parent_metrics.jsonl").read_bytes() == (first / "metrics.jsonl").read_bytes()
