@@ -50,6 +50,15 @@ class TestRegisterPair:
         assert [c.name for c in result.candidates] == ["right", "wrong"]
         assert not result.fallback_used
 
+    def test_later_hypotheses_are_refined_only_when_the_earlier_fail(self, views, T_gt):
+        right = PoseHypothesis("right", perturbed(T_gt, views[0], 3.0))
+        other = PoseHypothesis("other", perturbed(T_gt, views[0], 4.0, axis=(0, 1, 0)))
+        assert [c.name for c in register_pair(*views, [right, other]).candidates] == ["right"]
+        wrong = PoseHypothesis("wrong", perturbed(T_gt, views[0], 90.0, axis=(0, 1, 0)))
+        result = register_pair(*views, [wrong, right, other])
+        assert [c.name for c in result.candidates] == ["right", "wrong"]
+        assert not result.fallback_used
+
     def test_no_hypothesis_means_global_registration(self, views, T_gt):
         result = register_pair(*views, [])
         assert result.fallback_used
