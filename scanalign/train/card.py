@@ -63,7 +63,7 @@ def build_card(run: Path, commands: list[str], lineage: list[dict] | None = None
                     "torch": torch.__version__, "device": "cpu"},
         "validation_at_best_step": next(r["validation"] for r in validations if r["step"] == best_step),
         "validation_curve": [{"step": r["step"], **r["validation"]} for r in validations],
-        "initialised_from": _lineage(config.get("init")) if lineage is None else lineage,
+        "initialised_from": _lineage(config) if lineage is None else lineage,
     }
 
 
@@ -71,23 +71,33 @@ RUN_CONFIGS = ("config.json", "train_config.json")
 """Where a run's config lies beside its weights: a run folder, or a shipped card's folder."""
 
 
-def _lineage(init: str | None) -> list[dict]:
-    """What a fine-tuning run started from, nearest first, followed through each parent's
-    own config for as long as its files are at hand: the weights file, its sha256 and
-    step, the wall time of the run that made it (None without its metrics.jsonl) and
-    that run's folder."""
-    ancestors = []
+def _lineage(config: dict) -> list[dict]:
+    """What a fine-tuning run (its config) started from, nearest first, followed through
+    each parent's own config for as long as its files are at hand: the weights file, its
+    sha256 and step, the wall time of the run that made it (None without its
+    metrics.jsonl) and that run's folder. A parent file that was replaced since (its sha
+    differs from the one the child recorded) ends the lineage with what is known of it:
+    the path and the recorded sha."""
+    ancestors, seen = [], set()
+    init, expected = config.get("init"), config.get("init_sha256")
     while init is not None:
         path = Path(init)
+        sha = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+        if sha is None or (expected is not None and sha != expected) or sha in seen:
+            if sha not in seen:
+                ancestors.append({"weights": str(path), "sha256": expected, "step": None,
+                                  "wall_time_s": None, "folder": None})
+            break
+        seen.add(sha)
         folder = path.parent
         log = folder / "metrics.jsonl"
         records = [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
-        ancestors.append({"weights": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                          "step": int(read_metadata(path)["step"]),
+        ancestors.append({"weights": str(path), "sha256": sha, "step": int(read_metadata(path)["step"]),
                           "wall_time_s": wall_time_s(records) if records else None,
                           "folder": str(folder)})
-        config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
-        init = json.loads(config.read_text()).get("init") if config is not None else None
+        parent_config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
+        parent = json.loads(parent_config.read_text()) if parent_config is not None else {}
+        init, expected = parent.get("init"), parent.get("init_sha256")
     return ancestors
 
 
@@ -105,6 +115,8 @@ def run_logs(run: Path, card: dict) -> list[tuple[Path, str]]:
     ...)."""
     logs = [(run / "metrics.jsonl", "metrics.jsonl"), (run / "config.json", "train_config.json")]
     for generation, ancestor in enumerate(card["initialised_from"], start=1):
+        if ancestor["folder"] is None:
+            continue
         folder = Path(ancestor["folder"])
         config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
         prefix = "parent_" * generation
@@ -118,11 +130,16 @@ def _lineage_lines(card: dict) -> list[str]:
     ancestors = card["initialised_from"]
     lines = []
     for generation, ancestor in enumerate(ancestors, start=1):
+        verb = "fine-tuned from" if generation == 1 else "which was fine-tuned from"
+        start = f"- {verb} `{ancestor['weights']}`"
+        if ancestor["folder"] is None:
+            sha = "unknown" if ancestor["sha256"] is None else f"`{ancestor['sha256'][:16]}...`"
+            lines.append(f"{start} (no longer at hand or replaced since; recorded sha256 {sha})")
+            continue
         hours = ("" if ancestor["wall_time_s"] is None
                  else f", {ancestor['wall_time_s'] / 3600:.2f} h of training")
         prefix = "parent_" * generation
-        lines.append(f"- {'fine-tuned from' if generation == 1 else 'which was fine-tuned from'} "
-                     f"`{ancestor['weights']}` (step {ancestor['step']}{hours}; sha256 "
+        lines.append(f"{start} (step {ancestor['step']}{hours}; sha256 "
                      f"`{ancestor['sha256'][:16]}...`; log and config `{prefix}metrics.jsonl`, "
                      f"`{prefix}train_config.json`)")
     if ancestors:

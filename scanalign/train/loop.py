@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -118,9 +119,11 @@ class Trainer:
                   else np.zeros(len(self.train_set)))
         self.order, self.pool = curriculum(angles, cfg)
         self.model = Flow2PoseNet(cfg.flow, cfg.pose).to(self.ctx.device)
+        self.init_sha256 = None
         if cfg.init is not None and not cfg.resume:
             # Fine-tuning: the weights of an earlier run, a fresh optimizer and schedule.
             load_weights(cfg.init, self.model, self.ctx.device)
+            self.init_sha256 = hashlib.sha256(Path(cfg.init).read_bytes()).hexdigest()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
@@ -147,6 +150,10 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.step = int(state["step"])
         self.best_score = float(state.get("best_score", math.inf))
+        # The init file may have been replaced since: keep the sha the run started from.
+        config = self.cfg.out / "config.json"
+        if config.is_file():
+            self.init_sha256 = json.loads(config.read_text()).get("init_sha256")
         self._truncate_log()
 
     def _truncate_log(self) -> None:
@@ -167,7 +174,10 @@ class Trainer:
 
     def run(self) -> None:
         if self.ctx.is_main:
-            write_json(self.cfg.out / "config.json", self.cfg.to_json())
+            # init_sha256 names the weights a fine-tuning run started from, should the
+            # file at `init` be replaced later (the card follows it).
+            write_json(self.cfg.out / "config.json",
+                       {**self.cfg.to_json(), "init_sha256": self.init_sha256})
         last_save = time.monotonic()
         started = time.monotonic()
         self.model.train()

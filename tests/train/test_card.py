@@ -74,3 +74,22 @@ def test_card_written_over_the_weights_it_was_fine_tuned_from_keeps_the_parent_l
     [parent] = json.loads((shipped / "card.json").read_text())["initialised_from"]
     assert parent["step"] == 3
     assert (shipped / "parent_metrics.jsonl").read_bytes() == (first / "metrics.jsonl").read_bytes()
+
+
+def test_lineage_ends_at_a_parent_replaced_since_and_never_loops(tiny_dataset, tmp_path):
+    shipped = tmp_path / "weights_train"
+    first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=3, val_every=3))
+    shipped.mkdir()
+    (shipped / "flow2pose.safetensors").write_bytes((first / "best.safetensors").read_bytes())
+    (shipped / "train_config.json").write_bytes((first / "config.json").read_bytes())
+    second = train(tiny_config(tiny_dataset, tmp_path / "second", steps=2, val_every=2,
+                               init=shipped / "flow2pose.safetensors"))
+    recorded = json.loads((second / "config.json").read_text())["init_sha256"]
+    assert recorded == build_card(first, [])["sha256"]
+    # The shipped file is replaced by the second run's weights and config, whose init
+    # names that very path: the lineage must stop there, not follow it round.
+    (shipped / "flow2pose.safetensors").write_bytes((second / "best.safetensors").read_bytes())
+    (shipped / "train_config.json").write_bytes((second / "config.json").read_bytes())
+    [parent] = build_card(second, [])["initialised_from"]
+    assert parent["sha256"] == recorded and parent["step"] is None
+    assert "replaced since" in card_markdown(build_card(second, []))
