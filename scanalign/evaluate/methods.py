@@ -31,7 +31,6 @@ from scanalign.io.paths import readable
 from scanalign.register import (
     GlobalOptions,
     IcpOptions,
-    PoseHypothesis,
     RegisterOptions,
     ScanCloud,
     fpfh_ransac,
@@ -40,12 +39,7 @@ from scanalign.register import (
 )
 from scanalign.register.global_registration import ransac
 from scanalign.register.icp import refine_icp
-from scanalign.register.network import (
-    DEFAULT_HYPOTHESES,
-    NetworkEstimate,
-    NetworkPoseEstimator,
-    default_weights,
-)
+from scanalign.register.network import NetworkEstimate, NetworkPoseEstimator, default_weights
 from scanalign.scan import View
 
 NETWORK_POSES = ("1step", "3step", "procrustes")
@@ -163,8 +157,7 @@ def _then_icp(start: Callable[[PairContext], np.ndarray]) -> Callable[[PairConte
 
 
 def _scanalign(context: PairContext) -> np.ndarray:
-    estimate = context.network()
-    hypotheses = [PoseHypothesis(f"net-{name}", estimate.poses[name]) for name in DEFAULT_HYPOTHESES]
+    hypotheses = context.network().hypotheses()
     source, target = context.clouds()
     options = RegisterOptions(global_=GlobalOptions(seed=context.seed))
     return register_pair(source, target, hypotheses, options).T_1_from_0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -15,6 +16,11 @@ from scanalign.net.config import config_from_dict, config_to_dict
 from scanalign.net.flow2pose import Flow2PoseNet
 
 FORMAT = "scanalign.flow2pose/1"
+
+
+def weights_sha256(path: Path) -> str:
+    """The sha256 (hex) of a weights file: what a card or a fine-tuning run names it by."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def save_weights(model: Flow2PoseNet, path: Path, info: dict[str, str] | None = None) -> None:

@@ -80,6 +80,7 @@ def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
     """
     T = np.asarray(T_init, dtype=np.float64)
     estimation = _reg.TransformationEstimationPointToPlane()
+    completed = True
     for level, stage in enumerate(options.stages):
         voxel, distance = _level(stage, source, target, options)
         criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, stage.iterations)
@@ -88,7 +89,7 @@ def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
         T = np.array(result.transformation)
         last = level == len(options.stages) - 1
         if not last and keep_going is not None and not keep_going(T):
-            return IcpResult(T, result.fitness, result.inlier_rmse, distance,
-                             _information(source, target, voxel, distance, T), completed=False)
+            completed = False
+            break
     return IcpResult(T, result.fitness, result.inlier_rmse, distance,
-                     _information(source, target, voxel, distance, T))
+                     _information(source, target, voxel, distance, T), completed)

@@ -40,6 +40,10 @@ class NetworkEstimate:
     flow01: np.ndarray
     flow_valid: np.ndarray
 
+    def hypotheses(self, methods: tuple[str, ...] = DEFAULT_HYPOTHESES) -> list[PoseHypothesis]:
+        """ICP start poses from these poses, in the order of `methods`."""
+        return [PoseHypothesis(f"net-{name}", self.poses[name]) for name in methods]
+
 
 class NetworkPoseEstimator:
     """Loads the weights once; `estimate(view0, view1)` per pair."""
@@ -73,8 +77,7 @@ class NetworkPoseEstimator:
     def hypotheses(self, view0: View, view1: View,
                    methods: tuple[str, ...] = DEFAULT_HYPOTHESES) -> list[PoseHypothesis]:
         """ICP start poses from the network, best-measured method first."""
-        estimate = self.estimate(view0, view1)
-        return [PoseHypothesis(f"net-{name}", estimate.poses[name]) for name in methods]
+        return self.estimate(view0, view1).hypotheses(methods)
 
 
 def _network_size(path: Path, metadata: dict[str, str]) -> tuple[int, int]:

@@ -11,7 +11,6 @@ OUT/README.md (the card for people, with the benchmark's results appended).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import platform
@@ -22,7 +21,7 @@ import torch
 from scanalign import __version__
 from scanalign.io.atomic import atomic_path, write_json
 from scanalign.io.dataset import read_manifest
-from scanalign.net.weights import read_metadata
+from scanalign.net.weights import read_metadata, weights_sha256
 
 WEIGHTS_NAME = "flow2pose.safetensors"
 
@@ -44,13 +43,13 @@ def build_card(run: Path, commands: list[str], lineage: list[dict] | None = None
     """The card of RUN's best weights; lineage: the runs it was fine-tuned from as an
     earlier card recorded them (None: followed from the run's config)."""
     config = json.loads((run / "config.json").read_text())
-    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line]
+    records = _records(run)
     validations = [r for r in records if "validation" in r]
     metadata = read_metadata(run / "best.safetensors")
     best_step = int(metadata["step"])
     return {
         "weights": WEIGHTS_NAME,
-        "sha256": hashlib.sha256((run / "best.safetensors").read_bytes()).hexdigest(),
+        "sha256": weights_sha256(run / "best.safetensors"),
         "scanalign_version": __version__,
         "commands": commands,
         "dataset": read_manifest(Path(config["data"])),
@@ -71,6 +70,22 @@ RUN_CONFIGS = ("config.json", "train_config.json")
 """Where a run's config lies beside its weights: a run folder, or a shipped card's folder."""
 
 
+def _records(folder: Path) -> list[dict]:
+    """The records of folder/metrics.jsonl, none when it is not there."""
+    log = folder / "metrics.jsonl"
+    return [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
+
+
+def _run_config(folder: Path) -> Path | None:
+    """The config file of the run whose weights lie in `folder`, None if there is none."""
+    return next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
+
+
+def _prefix(generation: int) -> str:
+    """Name prefix of an ancestor's files beside the card: parent_, parent_parent_, ..."""
+    return "parent_" * generation
+
+
 def _lineage(config: dict) -> list[dict]:
     """What a fine-tuning run (its config) started from, nearest first, followed through
     each parent's own config for as long as its files are at hand: the weights file, its
@@ -82,7 +97,7 @@ def _lineage(config: dict) -> list[dict]:
     init, expected = config.get("init"), config.get("init_sha256")
     while init is not None:
         path = Path(init)
-        sha = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+        sha = weights_sha256(path) if path.is_file() else None
         if sha is None or (expected is not None and sha != expected) or sha in seen:
             if sha not in seen:
                 ancestors.append({"weights": str(path), "sha256": expected, "step": None,
@@ -90,12 +105,11 @@ def _lineage(config: dict) -> list[dict]:
             break
         seen.add(sha)
         folder = path.parent
-        log = folder / "metrics.jsonl"
-        records = [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
+        records = _records(folder)
         ancestors.append({"weights": str(path), "sha256": sha, "step": int(read_metadata(path)["step"]),
                           "wall_time_s": wall_time_s(records) if records else None,
                           "folder": str(folder)})
-        parent_config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
+        parent_config = _run_config(folder)
         parent = json.loads(parent_config.read_text()) if parent_config is not None else {}
         init, expected = parent.get("init"), parent.get("init_sha256")
     return ancestors
@@ -118,10 +132,8 @@ def run_logs(run: Path, card: dict) -> list[tuple[Path, str]]:
         if ancestor["folder"] is None:
             continue
         folder = Path(ancestor["folder"])
-        config = next((folder / name for name in RUN_CONFIGS if (folder / name).is_file()), None)
-        prefix = "parent_" * generation
-        logs += [(source, prefix + target) for source, target in
-                 ((folder / "metrics.jsonl", "metrics.jsonl"), (config, "train_config.json"))
+        logs += [(source, _prefix(generation) + target) for source, target in
+                 ((folder / "metrics.jsonl", "metrics.jsonl"), (_run_config(folder), "train_config.json"))
                  if source is not None and source.is_file()]
     return logs
 
@@ -138,7 +150,7 @@ def _lineage_lines(card: dict) -> list[str]:
             continue
         hours = ("" if ancestor["wall_time_s"] is None
                  else f", {ancestor['wall_time_s'] / 3600:.2f} h of training")
-        prefix = "parent_" * generation
+        prefix = _prefix(generation)
         lines.append(f"{start} (step {ancestor['step']}{hours}; sha256 "
                      f"`{ancestor['sha256'][:16]}...`; log and config `{prefix}metrics.jsonl`, "
                      f"`{prefix}train_config.json`)")
@@ -192,7 +204,7 @@ def _shipped_card(out: Path, weights: Path) -> dict | None:
     if not path.is_file():
         return None
     card = json.loads(path.read_text())
-    same = card.get("sha256") == hashlib.sha256(weights.read_bytes()).hexdigest()
+    same = card.get("sha256") == weights_sha256(weights)
     return card if same else None
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import time
@@ -21,7 +20,7 @@ from scanalign.io.atomic import write_bytes, write_json
 from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.losses import LossWeights, flow2pose_loss
-from scanalign.net.weights import load_weights, save_weights
+from scanalign.net.weights import load_weights, save_weights, weights_sha256
 from scanalign.train.checkpoint import load_checkpoint, save_checkpoint
 from scanalign.train.data import PairDataset, network_inputs
 from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
@@ -123,7 +122,7 @@ class Trainer:
         if cfg.init is not None and not cfg.resume:
             # Fine-tuning: the weights of an earlier run, a fresh optimizer and schedule.
             load_weights(cfg.init, self.model, self.ctx.device)
-            self.init_sha256 = hashlib.sha256(Path(cfg.init).read_bytes()).hexdigest()
+            self.init_sha256 = weights_sha256(cfg.init)
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
