@@ -19,6 +19,7 @@ class PoseChoice(str, Enum):
     best = "best"
     three_step = "3step"
     procrustes = "procrustes"
+    refined = "refined"
     none = "none"
 
 
@@ -29,7 +30,8 @@ class ColorBy(str, Enum):
 
 # best: None, the estimator's default order (register.network.DEFAULT_HYPOTHESES)
 POSE_HYPOTHESES = {PoseChoice.best: None, PoseChoice.three_step: ("3step",),
-                   PoseChoice.procrustes: ("procrustes",), PoseChoice.none: ()}
+                   PoseChoice.procrustes: ("procrustes",), PoseChoice.refined: ("refined",),
+                   PoseChoice.none: ()}
 
 
 @handle_errors
@@ -37,7 +39,8 @@ def align_command(
     scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
     pose: Annotated[PoseChoice, typer.Option(
-        help="Network pose(s) that start ICP: best = procrustes, then 3step if that fails; "
+        help="Network pose(s) that start ICP: best = procrustes, then refined (procrustes "
+             "re-estimated on reprojected views), then 3step while each fails; "
              "none = classical FPFH + RANSAC only.")] = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: the shipped weights_train/.")] = None,

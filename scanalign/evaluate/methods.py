@@ -1,10 +1,12 @@
 """The pose methods `eval` compares on the same pairs, each giving T_1_from_0 (V1 = R V0 + t).
 
 - net-1step, net-3step, net-procrustes: Flow2PoseNet's poses, mapped to raw coordinates
-  (register.network); each also `+icp`: coarse-to-fine point-to-plane ICP from it.
+  (register.network); net-refined: the procrustes pose re-estimated on view 1
+  reprojected at it (reproject.py); each also `+icp`: coarse-to-fine point-to-plane
+  ICP from it.
 - scanalign: what `align` does for each pair (register.register_pair): ICP from the
-  network's procrustes pose, from its 3step pose when that fails its verdict, FPFH +
-  RANSAC when both fail.
+  network's procrustes pose, then from its refined and its 3step pose while each fails
+  its verdict, FPFH + RANSAC when all fail.
 - fpfh-ransac+icp: FPFH features + seeded RANSAC (register.global_registration), then ICP:
   the classical global registration, with the same ICP as scanalign's.
 - icp: ICP from the identity.
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -39,10 +41,15 @@ from scanalign.register import (
 )
 from scanalign.register.global_registration import ransac
 from scanalign.register.icp import refine_icp
-from scanalign.register.network import NetworkEstimate, NetworkPoseEstimator, default_weights
+from scanalign.register.network import (
+    REFINED,
+    NetworkEstimate,
+    NetworkPoseEstimator,
+    default_weights,
+)
 from scanalign.scan import View
 
-NETWORK_POSES = ("1step", "3step", "procrustes")
+NETWORK_POSES = ("1step", "3step", "procrustes", REFINED)
 SIFT_RATIO = 0.8
 MIN_SIFT_MATCHES = 6
 MIN_RANSAC_INLIERS = 4
@@ -95,7 +102,9 @@ class PairContext:
     def network(self) -> NetworkEstimate:
         if self.estimator is None:
             raise MethodFailure("no network weights")
-        return self.shared("network", lambda: self.estimator.estimate(self.view0, self.view1))
+        estimate = self.shared("network", lambda: self.estimator.estimate(self.view0, self.view1))
+        # The refined pose is shared too, so every method using it is charged its passes.
+        return replace(estimate, refine=lambda T: self.shared("refined", lambda: estimate.refine(T)))
 
     def clouds(self) -> tuple[ScanCloud, ScanCloud]:
         return self.shared("clouds", lambda: (ScanCloud.from_view(self.view0, self.size),
@@ -145,7 +154,7 @@ def run_method(method: Method, context: PairContext) -> MethodRun:
 
 
 def _network_pose(name: str) -> Callable[[PairContext], np.ndarray]:
-    return lambda context: context.network().poses[name]
+    return lambda context: context.network().pose(name)
 
 
 def _then_icp(start: Callable[[PairContext], np.ndarray]) -> Callable[[PairContext], np.ndarray]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,17 +22,26 @@ class PoseHypothesis:
     """A start pose for ICP.
 
     name: where it came from ("3step", "procrustes", "chain", "identity", ...);
-    T_1_from_0: (4, 4) maps view-0 camera points to view-1 camera points;
+    T_1_from_0: (4, 4) maps view-0 camera points to view-1 camera points, or a function
+    that computes it when ICP starts from it (a costly start that may never be needed);
     informative: False for a mere starting guess (identity), whose disagreement with
     the refined pose says nothing; refine: False to judge the pose as it is, without
     ICP (a pose known better than the pair's geometry can say, e.g. a turntable step on
-    a rotationally symmetric object, along which ICP slides).
+    a rotationally symmetric object, along which ICP slides); last_resort: tried only
+    after FPFH + RANSAC has failed too (the network's refined pose, which can settle on a
+    symmetric object's wrong twin that passes the verdict).
     """
 
     name: str
-    T_1_from_0: np.ndarray
+    T_1_from_0: np.ndarray | Callable[[], np.ndarray]
     informative: bool = True
     refine: bool = True
+    last_resort: bool = False
+
+    def start_pose(self) -> np.ndarray:
+        """The (4, 4) start pose, computed now if it was deferred."""
+        pose = self.T_1_from_0() if callable(self.T_1_from_0) else self.T_1_from_0
+        return np.asarray(pose, dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -79,28 +88,38 @@ def identity_hypothesis() -> PoseHypothesis:
 
 
 def register_pair(view0: View | ScanCloud, view1: View | ScanCloud,
-                  hypotheses: Sequence[PoseHypothesis],
+                  hypotheses: Iterable[PoseHypothesis],
                   options: RegisterOptions | None = None) -> PairResult:
     """T_1_from_0 of two views: ICP from the hypotheses in order until one passes its
     verdict (the first is the best-measured start; refining the others as well never
-    changed the outcome on 720 pairs: 480 of training objects, 240 of the benchmark);
-    FPFH + RANSAC when none passes (or none is given), keeping the best candidate."""
+    changed the outcome on 720 pairs: 480 of training objects, 240 of the benchmark),
+    taking each from `hypotheses` only when it is needed; FPFH + RANSAC when none passes
+    (or none is given), before the first last-resort hypothesis; the best candidate wins."""
     options = options or RegisterOptions()
     source, target = _prepare(view0, view1)
-    candidates = []
+    candidates: list[Candidate] = []
+    fallback = False
     for hypothesis in hypotheses:
+        if hypothesis.last_resort and options.fallback and not fallback:
+            candidates.append(_global(source, target, options))
+            fallback = True
+            if candidates[-1].verdict.ok:
+                break
         candidates.append(_refine(hypothesis, source, target, options))
         if candidates[-1].verdict.ok:
             break
-    ranked = _rank(candidates)
-    fallback = not ranked or (not ranked[0].verdict.ok and options.fallback)
-    if fallback:
-        T_global = fpfh_ransac(source, target, options.global_)
-        # The last resort is refined to the end: RANSAC's coarse pose often needs ICP to
-        # move it far, which would count as lost for a network start.
-        ranked = _rank([*ranked, _refine(PoseHypothesis(GLOBAL_METHOD, T_global), source, target,
-                                         options, stop_lost=False)])
-    return PairResult(tuple(ranked), fallback)
+    if not fallback and (not candidates or (options.fallback and not _rank(candidates)[0].verdict.ok)):
+        candidates.append(_global(source, target, options))
+        fallback = True
+    return PairResult(tuple(_rank(candidates)), fallback)
+
+
+def _global(source: ScanCloud, target: ScanCloud, options: RegisterOptions) -> Candidate:
+    """FPFH + RANSAC, refined to the end: RANSAC's coarse pose often needs ICP to move it
+    far, which would count as lost for a network start."""
+    T_global = fpfh_ransac(source, target, options.global_)
+    return _refine(PoseHypothesis(GLOBAL_METHOD, T_global), source, target, options,
+                   stop_lost=False)
 
 
 def reconsider(result: PairResult, view0: View | ScanCloud, view1: View | ScanCloud,
@@ -134,7 +153,7 @@ def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
             options: RegisterOptions, stop_lost: bool = True) -> Candidate:
     """ICP from the hypothesis (stopped after the coarse level when `stop_lost` and the
     start is informative and already lost) and its verdict."""
-    T_init = np.asarray(hypothesis.T_1_from_0, dtype=np.float64)
+    T_init = hypothesis.start_pose()
     if hypothesis.refine:
         keep_going = None
         if hypothesis.informative and stop_lost:

@@ -16,12 +16,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from scanalign.geometry.raycast import MeshCaster
 from scanalign.io.pairs import write_pair
 from scanalign.synth.backgrounds import NUM_BACKGROUNDS, panorama
 from scanalign.synth.dataset import scene_rng
 from scanalign.synth.objects import build_mesh, library_objects
 from scanalign.synth.pair import render_pair
-from scanalign.synth.raycast import MeshCaster
 from scanalign.synth.sampling import PairOptions
 
 SIZES = ((160, 128), (320, 256))

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from scanalign.errors import InputError
+from scanalign.geometry.raycast import MeshCaster
 from scanalign.io.atomic import write_json
 from scanalign.io.pairs import write_pair
 from scanalign.synth.backgrounds import NUM_BACKGROUNDS
 from scanalign.synth.objects import ObjectSpec, build_mesh, library_objects, user_objects
 from scanalign.synth.pair import render_pair
-from scanalign.synth.raycast import MeshCaster
 from scanalign.synth.render import Realism
 from scanalign.synth.sampling import PairOptions, intrinsics
 

@@ -6,10 +6,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from scanalign.geometry.raycast import MeshCaster
 from scanalign.scan import FlowField, PairScene
 from scanalign.synth.backgrounds import random_background
 from scanalign.synth.objects import ObjectSpec, build_mesh, find_object
-from scanalign.synth.raycast import MeshCaster
 from scanalign.synth.render import Appearance, Realism, RenderedView, object_camera, render_view
 from scanalign.synth.sampling import Camera, PairOptions, PairSetup, sample_pair
 from scanalign.synth.shading import random_material, random_sensor

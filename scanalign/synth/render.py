@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from scanalign.geometry.camera import pixel_rays
+from scanalign.geometry.raycast import MeshCaster
 from scanalign.scan import View
 from scanalign.synth.backgrounds import Background
 from scanalign.synth.noise import ValueNoise
-from scanalign.synth.raycast import MeshCaster
 from scanalign.synth.sampling import Camera
 from scanalign.synth.shading import Material, Sensor, expose, shade
 from scanalign.synth.textures import Albedo

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from scanalign.errors import InputError
+from scanalign.geometry.raycast import MeshCaster
 from scanalign.geometry.transforms import axis_angle_to_matrix, look_at, random_rotation
 from scanalign.io.atomic import atomic_path, write_json
 from scanalign.io.views import write_view
@@ -25,7 +26,6 @@ from scanalign.synth.objects import (
     library_objects,
 )
 from scanalign.synth.pair import random_appearance
-from scanalign.synth.raycast import MeshCaster
 from scanalign.synth.render import Realism, render_view
 from scanalign.synth.sampling import UP, Camera, intrinsics
 

@@ -9,6 +9,8 @@ import functools
 import numpy as np
 import trimesh
 
+from scanalign.geometry.raycast import vertex_normals
+
 
 @functools.lru_cache(maxsize=4)
 def _icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
@@ -20,11 +22,6 @@ def sphere_directions(subdivisions: int = 5) -> tuple[np.ndarray, np.ndarray]:
     """Unit vertex directions (V, 3) and faces (F, 3) of an icosphere (5 -> 20 480 faces)."""
     dirs, faces = _icosphere(subdivisions)
     return dirs.copy(), faces
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted unit vertex normals of a triangle mesh."""
-    return np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_normals)
 
 
 def displace(vertices: np.ndarray, faces: np.ndarray, amount: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from scanalign.evaluate.methods import (
     run_method,
     sift_ransac,
 )
+from scanalign.register.network import NetworkEstimate
 from scanalign.scan import View
 from tests.conftest import sphere_view
 
@@ -36,8 +37,9 @@ def context(view: View | None = None) -> PairContext:
 
 
 def test_the_default_set():
-    assert METHOD_NAMES == ("net-1step", "net-3step", "net-procrustes", "net-1step+icp",
-                            "net-3step+icp", "net-procrustes+icp", "scanalign", "fpfh-ransac+icp", "icp",
+    assert METHOD_NAMES == ("net-1step", "net-3step", "net-procrustes", "net-refined",
+                            "net-1step+icp", "net-3step+icp", "net-procrustes+icp",
+                            "net-refined+icp", "scanalign", "fpfh-ransac+icp", "icp",
                             "sift-ransac", "sift-ransac+icp")
 
 
@@ -69,6 +71,25 @@ def test_shared_work_is_charged_to_every_user():
     second = run_method(Method("b", slow_shared), ctx)       # cached, still charged
     alone = run_method(Method("c", lambda c: np.eye(4)), ctx)
     assert first.seconds >= 0.05 and second.seconds >= 0.05 and alone.seconds < 0.01
+
+
+class SlowRefinement:
+    """An estimator whose refined pose takes 0.05 s."""
+
+    def estimate(self, view0: View, view1: View) -> NetworkEstimate:
+        poses = {name: np.eye(4) for name in ("1step", "3step", "procrustes")}
+        return NetworkEstimate(poses, np.zeros((*view0.shape, 2)), view0.mask,
+                               refine=lambda T: time.sleep(0.05) or T)
+
+
+def test_the_refined_pose_is_charged_to_every_method_using_it():
+    view = sphere_view()
+    ctx = PairContext(view, view, SlowRefinement(), seed=0)
+    seconds = {name: run_method(METHODS[name], ctx).seconds
+               for name in ("net-refined", "net-refined+icp", "scanalign", "net-procrustes")}
+    assert seconds["net-refined"] >= 0.05 and seconds["net-refined+icp"] >= 0.05
+    # scanalign refines only when ICP from Procrustes fails, which it does not here.
+    assert seconds["scanalign"] < 0.05 and seconds["net-procrustes"] < 0.05
 
 
 def test_sift_ransac_on_identical_views_is_the_identity():

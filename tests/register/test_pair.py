@@ -59,6 +59,24 @@ class TestRegisterPair:
         assert [c.name for c in result.candidates] == ["right", "wrong"]
         assert not result.fallback_used
 
+    def test_hypotheses_are_drawn_only_when_needed(self, views, T_gt):
+        def lazy():
+            yield PoseHypothesis("right", perturbed(T_gt, views[0], 3.0))
+            raise AssertionError("a hypothesis after a passing one was computed")
+
+        assert register_pair(*views, lazy()).method == "right"
+
+    def test_a_last_resort_waits_for_global_registration(self, views, T_gt):
+        def never():
+            raise AssertionError("the last resort was computed though FPFH + RANSAC passed")
+
+        result = register_pair(*views, [PoseHypothesis("refined", never, last_resort=True)])
+        assert result.fallback_used and result.method == GLOBAL_METHOD and result.ok
+        # When FPFH + RANSAC fails too (here: switched off), the last resort is refined.
+        near = PoseHypothesis("refined", lambda: perturbed(T_gt, views[0], 3.0), last_resort=True)
+        result = register_pair(*views, [near], RegisterOptions(fallback=False))
+        assert result.method == "refined" and result.ok
+
     def test_no_hypothesis_means_global_registration(self, views, T_gt):
         result = register_pair(*views, [])
         assert result.fallback_used

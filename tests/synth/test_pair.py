@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from scanalign.geometry.camera import normal_map, project, vertex_map
+from scanalign.geometry.raycast import MeshCaster
 from scanalign.geometry.transforms import relative_pose
 from scanalign.synth.objects import build_mesh, find_object
 from scanalign.synth.pair import render_pair
-from scanalign.synth.raycast import MeshCaster
 from scanalign.synth.render import Realism
 from scanalign.synth.sampling import PairOptions
 

@@ -1,0 +1,105 @@
+"""Re-estimation on a reprojected view: view 1's surface rendered into camera 0 at the
+current pose, so that the network sees a small residual motion (the range where it is
+accurate) instead of the whole step, and the residual pose is composed onto the pose.
+
+A view's range image becomes a triangle mesh (neighbouring pixels joined unless a
+depth edge lies between them), which is ray-cast from the other camera; intensity and
+normals are interpolated from the view's own measurements, the background is the
+view's own background.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from scanalign.geometry.camera import pixel_rays
+from scanalign.geometry.raycast import MeshCaster
+from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
+from scanalign.scan import View
+
+REFINE_PASSES = 3
+"""Re-estimations after the first pose: on the 30-60 degree benchmark pairs, within 5
+degrees went 29 % -> 48 / 53 / 63 % after 1 / 2 / 3 passes (a 4th added nothing)."""
+CONVERGED_DEG = 0.25
+"""A residual rotation below this ends the passes: another would not move the pose."""
+MAX_SLOPE = 10.0
+"""Neighbouring pixels are joined when their ranges differ by less than this many pixel
+footprints (a surface up to about 84 degrees from the view direction)."""
+MIN_SEEN_FRACTION = 0.1
+"""A reprojection that keeps fewer of the view's pixels says the pose left the view."""
+
+OnePass = Callable[[View, View], np.ndarray]
+
+
+def range_image_mesh(view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The view's surface as triangles between neighbouring valid pixels.
+
+    Returns vertices (N, 3) float64 camera-frame points of the valid pixels (row-major),
+    faces (F, 3) int64 into them, and the pixels' flat indices (N,) into the image.
+    """
+    mask = view.mask
+    height, width = mask.shape
+    index = np.full(mask.shape, -1, np.int64)
+    index[mask] = np.arange(int(mask.sum()))
+    # Largest range step that is still one surface: MAX_SLOPE footprints of a pixel.
+    footprint = 1.0 / float(min(view.K[0, 0], view.K[1, 1]))
+    faces = []
+    corners = (index[:-1, :-1], index[:-1, 1:], index[1:, :-1], index[1:, 1:])
+    d = view.depth
+    ranges = (d[:-1, :-1], d[:-1, 1:], d[1:, :-1], d[1:, 1:])
+    for a, b, c in ((0, 2, 1), (1, 2, 3)):
+        tri = np.stack([ranges[a], ranges[b], ranges[c]])
+        far = tri.max(axis=0)
+        joined = (tri.min(axis=0) > 0) & (far - tri.min(axis=0) < MAX_SLOPE * footprint * far)
+        faces.append(np.stack([corners[a][joined], corners[b][joined], corners[c][joined]], 1))
+    vertices = view.vertices()[mask].astype(np.float64)
+    return vertices, np.concatenate(faces), np.flatnonzero(mask)
+
+
+def reproject_view(view: View, T_camera_from_view: np.ndarray, K: np.ndarray,
+                   shape: tuple[int, int]) -> View:
+    """`view`'s surface as a camera with intrinsics K (3, 3) and image `shape` (H, W)
+    would see it, that camera's frame given by X_camera = T_camera_from_view X_view."""
+    vertices, faces, pixels = range_image_mesh(view)
+    R = T_camera_from_view[:3, :3]
+    normals = view.normals.reshape(-1, 3)[pixels] @ R.T
+    caster = MeshCaster(apply(T_camera_from_view, vertices), faces, nthreads=0, normals=normals)
+    height, width = shape
+    hits = caster.cast(np.zeros(3), pixel_rays(K, height, width).reshape(-1, 3))
+    hit = hits.hit.reshape(shape)
+    intensity = hits.interpolate(view.image.reshape(-1, 1)[pixels].astype(np.float32))
+    image = np.where(hit, intensity.reshape(shape), _background(view, shape))
+    return View(image=np.clip(np.rint(image), 0, 255).astype(np.uint8),
+                depth=np.where(hit, hits.t.reshape(shape), 0).astype(np.float32),
+                normals=hits.normals.reshape(height, width, 3), K=np.asarray(K, np.float64))
+
+
+def _background(view: View, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) float32: the view's background, its median where the object was (and
+    everywhere when the other image differs in size or the view has no background)."""
+    background = view.image[~view.mask]
+    level = float(np.median(background)) if background.size else 0.0
+    if view.shape != tuple(shape):
+        return np.full(shape, level, np.float32)
+    return np.where(view.mask, level, view.image).astype(np.float32)
+
+
+def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
+                           one_pass: OnePass, passes: int = REFINE_PASSES) -> np.ndarray:
+    """T_1_from_0 (4, 4) re-estimated `passes` times: view 1 reprojected into camera 0
+    at the current pose, one_pass(view0, reprojected) -> the residual T_seen_from_0,
+    composed as T <- T @ residual. Stops early when the residual is below CONVERGED_DEG
+    or the reprojection keeps too little of view 1."""
+    T = np.asarray(T_1_from_0, np.float64)
+    needed = MIN_SEEN_FRACTION * int(view1.mask.sum())
+    for _ in range(passes):
+        seen = reproject_view(view1, invert(T), view0.K, view0.shape)
+        if seen.mask.sum() < needed:
+            break
+        residual = one_pass(view0, seen)
+        T = T @ residual
+        if rotation_angle_deg(residual[:3, :3]) < CONVERGED_DEG:
+            break
+    return T
