@@ -19,9 +19,10 @@ from scanalign.geometry.raycast import MeshCaster
 from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
 from scanalign.scan import View
 
-REFINE_PASSES = 3
-"""Re-estimations after the first pose: on the 30-60 degree benchmark pairs, within 5
-degrees went 29 % -> 48 / 53 / 63 % after 1 / 2 / 3 passes (a 4th added nothing)."""
+REFINE_PASSES = 2
+"""Re-estimations after the first pose. Within 5 degrees after 0 / 1 / 2 / 3 / 4 passes:
+29 / 54 / 63 / 63 / 65 % of the 30-60 degree benchmark pairs, 1 / 18 / 28 / 28 / 26 %
+of the 60-100 degree ones; a third pass buys nothing for its cost."""
 CONVERGED_DEG = 0.25
 """A residual rotation below this ends the passes: another would not move the pose."""
 MAX_SLOPE = 10.0
