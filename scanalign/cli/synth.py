@@ -40,6 +40,9 @@ def synth_command(
         help="Probability that the rotation axis is vertical (else random).")] = 0.5,
     meshes: Annotated[Path | None, typer.Option(help="Folder of extra meshes (any trimesh format).")] = None,
     library: Annotated[bool, typer.Option(help="Use the procedural object library.")] = True,
+    extra_objects: Annotated[int, typer.Option(
+        help="Train split: this many more library objects per family (9 families), "
+             "never any of the test objects.")] = 0,
     depth_noise: Annotated[float, typer.Option(help="Range noise std at 1 m (m), grows with range^2.")] = 0.0,
     grazing: Annotated[float, typer.Option(help="Drop depth beyond this incidence angle (deg).")] = 90.0,
     dropout: Annotated[float, typer.Option(help="Fraction of depth pixels lost in holes.")] = 0.0,
@@ -68,7 +71,8 @@ def synth_command(
                           turntable=turntable, light=light)
     with make_progress() as progress:
         rendered = render_dataset(out, split, count, options, seed, workers, parse_shard(shard),
-                                  resume, meshes, library, realism, ProgressCallback(progress))
+                                  resume, meshes, library, realism, ProgressCallback(progress),
+                                  extra_objects)
     console.print(f"rendered {rendered} scenes into {out / split}")
 
 

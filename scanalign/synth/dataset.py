@@ -55,9 +55,11 @@ def scene_object(job: Job, index: int) -> ObjectSpec:
     return job.objects[index % len(job.objects)]
 
 
-def split_objects(split: str, meshes: Path | None, library: bool) -> tuple[ObjectSpec, ...]:
-    """The objects of a split: library objects and/or the meshes of a folder."""
-    objects = library_objects(split) if library else []
+def split_objects(split: str, meshes: Path | None, library: bool,
+                  extra_objects: int = 0) -> tuple[ObjectSpec, ...]:
+    """The objects of a split: library objects (train: with `extra_objects` more members
+    per family) and/or the meshes of a folder."""
+    objects = library_objects(split, extra_objects) if library else []
     if meshes is not None:
         objects += user_objects(meshes)
     if not objects:
@@ -86,7 +88,8 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
                    options: PairOptions = PairOptions(), seed: int = 0, workers: int = 1,
                    shard: tuple[int, int] = (0, 1), resume: bool = False,
                    meshes: Path | None = None, library: bool = True,
-                   realism: Realism = Realism(), progress: Progress | None = None) -> int:
+                   realism: Realism = Realism(), progress: Progress | None = None,
+                   extra_objects: int = 0) -> int:
     """Render scenes OUT/<split>/00000 ... of one split; returns how many were rendered.
 
     Scenes already complete are skipped with resume=True (and refused without it).
@@ -99,7 +102,7 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
         raise InputError(f"workers must be at least 1, got {workers}")
     if split not in SPLIT_CODES:
         raise InputError(f"unknown split '{split}' (use train or test)")
-    objects = split_objects(split, meshes, library)
+    objects = split_objects(split, meshes, library, extra_objects)
     folder = out / split
     claim_folder(out, split, manifest_entry(split, count, options, seed, objects, realism))
     folder.mkdir(parents=True, exist_ok=True)

@@ -47,11 +47,20 @@ def _library() -> dict[str, list[ObjectSpec]]:
 LIBRARY = _library()
 
 
-def library_objects(split: str) -> list[ObjectSpec]:
-    """The library objects of a split ('train' or 'test')."""
+def library_objects(split: str, extra_per_family: int = 0) -> list[ObjectSpec]:
+    """The library objects of a split ('train' or 'test'); for 'train' with
+    `extra_per_family` more members of every family, numbered after its test members (so
+    the standard objects keep their names and seeds, and no test object is among them)."""
     if split not in LIBRARY:
         raise InputError(f"unknown split '{split}' (use train or test)")
-    return list(LIBRARY[split])
+    if extra_per_family < 0:
+        raise InputError(f"extra objects per family must be >= 0, got {extra_per_family}")
+    objects = list(LIBRARY[split])
+    if split == "train":
+        for family_index, (family, (n_train, n_test)) in enumerate(_COUNTS.items()):
+            for k in range(n_train + n_test, n_train + n_test + extra_per_family):
+                objects.append(ObjectSpec(f"{family}-{k:02d}", family, 1000 * (family_index + 1) + k))
+    return objects
 
 
 def find_object(name: str) -> ObjectSpec:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from typer.testing import CliRunner
 
 from scanalign.cli.main import app
+from scanalign.synth.objects import library_objects
 
 runner = CliRunner()
 
@@ -17,6 +20,14 @@ def test_renders_a_small_split(tmp_path):
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in (tmp_path / "ds/test").iterdir()) == ["00000", "00001"]
     assert (tmp_path / "ds/dataset.json").is_file()
+
+
+def test_extra_objects_are_rendered_and_recorded(tmp_path):
+    result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", "--size",
+                                 "48x40", "--workers", "1", "--extra-objects", "1"])
+    assert result.exit_code == 0, result.output
+    objects = json.loads((tmp_path / "ds/dataset.json").read_text())["splits"]["train"]["objects"]
+    assert len(objects) == len(library_objects("train")) + 9 and "blob-04" in objects
 
 
 @pytest.mark.parametrize("args, message", [

@@ -28,6 +28,24 @@ def test_library_has_disjoint_splits_of_many_families():
     assert {s.family for s in test} <= {s.family for s in train}
 
 
+def test_extra_train_objects_leave_the_standard_ones_and_the_test_split_alone():
+    standard, test = library_objects("train"), library_objects("test")
+    extended = library_objects("train", 2)
+    assert extended[:len(standard)] == standard
+    extra = extended[len(standard):]
+    assert len(extra) == 2 * len({s.family for s in ALL})
+    names = {s.name for s in extended}
+    assert len(names) == len(extended) and not names & {s.name for s in test}
+    assert not {s.seed for s in extra} & {s.seed for s in ALL}
+    assert library_objects("test", 2) == test
+    for spec in extra[::3]:
+        vertices, faces = build_mesh(spec)
+        assert len(faces) >= 15_000
+        assert np.isclose(np.linalg.norm(vertices, axis=1).max(), OBJECT_RADIUS)
+    with pytest.raises(InputError, match="extra objects"):
+        library_objects("train", -1)
+
+
 @pytest.mark.parametrize("spec", ALL, ids=lambda s: s.name)
 def test_meshes_are_detailed_normalised_and_not_round(spec):
     vertices, faces = build_mesh(spec)
