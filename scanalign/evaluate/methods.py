@@ -5,8 +5,8 @@
   reprojected at it (reproject.py); each also `+icp`: coarse-to-fine point-to-plane
   ICP from it.
 - scanalign: what `align` does for each pair (register.register_pair): ICP from the
-  network's procrustes pose, then from its refined and its 3step pose while each fails
-  its verdict, FPFH + RANSAC when all fail.
+  network's procrustes pose, then while each fails its verdict from its 3step pose,
+  FPFH + RANSAC, and the refined pose.
 - fpfh-ransac+icp: FPFH features + seeded RANSAC (register.global_registration), then ICP:
   the classical global registration, with the same ICP as scanalign's.
 - icp: ICP from the identity.

@@ -108,7 +108,8 @@ def register_pair(view0: View | ScanCloud, view1: View | ScanCloud,
         candidates.append(_refine(hypothesis, source, target, options))
         if candidates[-1].verdict.ok:
             break
-    if not fallback and (not candidates or (options.fallback and not _rank(candidates)[0].verdict.ok)):
+    passed = any(c.verdict.ok for c in candidates)
+    if not fallback and (not candidates or (options.fallback and not passed)):
         candidates.append(_global(source, target, options))
         fallback = True
     return PairResult(tuple(_rank(candidates)), fallback)
