@@ -41,7 +41,6 @@ def range_image_mesh(view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     faces (F, 3) int64 into them, and the pixels' flat indices (N,) into the image.
     """
     mask = view.mask
-    height, width = mask.shape
     index = np.full(mask.shape, -1, np.int64)
     index[mask] = np.arange(int(mask.sum()))
     # Largest range step that is still one surface: MAX_SLOPE footprints of a pixel.
@@ -79,7 +78,7 @@ def reproject_view(view: View, T_camera_from_view: np.ndarray, K: np.ndarray,
 
 def _background(view: View, shape: tuple[int, int]) -> np.ndarray:
     """(H, W) float32: the view's background, its median where the object was (and
-    everywhere when the other image differs in size or the view has no background)."""
+    everywhere when the other image differs in size); 0 where it has no background."""
     background = view.image[~view.mask]
     level = float(np.median(background)) if background.size else 0.0
     if view.shape != tuple(shape):
@@ -94,13 +93,17 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
     composed as T <- T @ residual. Stops early when the residual is below CONVERGED_DEG
     or the reprojection keeps too little of view 1."""
     T = np.asarray(T_1_from_0, np.float64)
-    needed = MIN_SEEN_FRACTION * int(view1.mask.sum())
+    # View 1's pixel count as camera 0 would image the object at the same range.
+    focal_ratio = np.sqrt(np.linalg.det(view0.K[:2, :2]) / np.linalg.det(view1.K[:2, :2]))
+    needed = max(MIN_SEEN_FRACTION * int(view1.mask.sum()) * focal_ratio ** 2, 1.0)
     for _ in range(passes):
         seen = reproject_view(view1, invert(T), view0.K, view0.shape)
         if seen.mask.sum() < needed:
             break
         residual = one_pass(view0, seen)
         T = T @ residual
+        # Rotation alone decides: a residual shift comes with a residual turn here, since
+        # the network's poses err mostly in rotation.
         if rotation_angle_deg(residual[:3, :3]) < CONVERGED_DEG:
             break
     return T

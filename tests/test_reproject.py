@@ -85,12 +85,20 @@ def test_refinement_composes_the_residual_onto_the_pose(views):
     assert rotation < 0.3 and translation < 0.005
 
 
+def _never(view0, seen):
+    raise AssertionError("estimated on an empty reprojection")
+
+
 def test_refinement_stops_when_the_pose_leaves_the_view(views):
     view0, view1 = views
     away = np.eye(4)
-    away[2, 3] = -50.0  # the object behind camera 0
+    away[2, 3] = 50.0  # T_1_from_0 that puts view 1's points 50 m behind camera 0
+    assert not reproject_view(view1, invert(away), view0.K, view0.shape).mask.any()
+    assert np.array_equal(refine_by_reprojection(view0, view1, away, _never), away)
 
-    def never(v0, seen):
-        raise AssertionError("estimated on an empty reprojection")
 
-    assert np.array_equal(refine_by_reprojection(view0, view1, away, never), away)
+def test_refinement_of_an_empty_view_does_nothing(views):
+    view0, view1 = views
+    empty = View(image=view1.image, depth=np.zeros_like(view1.depth), normals=view1.normals,
+                 K=view1.K)
+    assert np.array_equal(refine_by_reprojection(view0, empty, np.eye(4), _never), np.eye(4))

@@ -39,9 +39,9 @@ def align_command(
     scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
     pose: Annotated[PoseChoice, typer.Option(
-        help="Network pose(s) that start ICP: best = procrustes, then refined (procrustes "
-             "re-estimated on reprojected views), then 3step while each fails; "
-             "none = classical FPFH + RANSAC only.")] = PoseChoice.best,
+        help="Network pose(s) that start ICP: best = procrustes, then while each fails "
+             "3step, FPFH + RANSAC and refined (procrustes re-estimated on reprojected "
+             "views); none = classical FPFH + RANSAC only.")] = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: the shipped weights_train/.")] = None,
     loop: Annotated[bool | None, typer.Option(

@@ -22,7 +22,7 @@ so each method's time is what it would cost alone.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -83,7 +83,7 @@ class PairContext:
         self._used: set[str] = set()
         self._computed = 0.0
 
-    def shared(self, key: str, compute: Callable[[], object]):
+    def shared(self, key: Hashable, compute: Callable[[], object]):
         """compute() once per pair (its exception too); the caller is charged its time."""
         if key not in self._values:
             start = time.perf_counter()
@@ -104,7 +104,8 @@ class PairContext:
             raise MethodFailure("no network weights")
         estimate = self.shared("network", lambda: self.estimator.estimate(self.view0, self.view1))
         # The refined pose is shared too, so every method using it is charged its passes.
-        return replace(estimate, refine=lambda T: self.shared("refined", lambda: estimate.refine(T)))
+        return replace(estimate, refine=lambda T: self.shared(("refined", T.tobytes()),
+                                                              lambda: estimate.refine(T)))
 
     def clouds(self) -> tuple[ScanCloud, ScanCloud]:
         return self.shared("clouds", lambda: (ScanCloud.from_view(self.view0, self.size),

@@ -59,13 +59,14 @@ class NetworkEstimate:
         return self.poses[name]
 
     def hypotheses(self, methods: tuple[str, ...] = DEFAULT_HYPOTHESES) -> list[PoseHypothesis]:
-        """ICP start poses from these poses, in the order of `methods`; the refined one is
-        computed only when ICP starts from it, and only after FPFH + RANSAC has failed."""
+        """ICP start poses from these poses, in the order of `methods`. The refined one is
+        computed only when ICP starts from it; after others it is a last resort, tried
+        after FPFH + RANSAC (when the fallback is on)."""
         hypotheses = []
-        for name in methods:
+        for k, name in enumerate(methods):
             if name == REFINED:  # two more network passes: deferred until ICP needs it
                 hypotheses.append(PoseHypothesis(f"net-{name}", lambda: self.pose(REFINED),
-                                                 last_resort=True))
+                                                 last_resort=k > 0))
             else:
                 hypotheses.append(PoseHypothesis(f"net-{name}", self.pose(name)))
         return hypotheses

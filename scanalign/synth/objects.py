@@ -35,12 +35,17 @@ class ObjectSpec:
     path: str | None = None
 
 
+def _member(family: str, k: int) -> ObjectSpec:
+    """Member k of a family: its name and seed."""
+    family_index = list(_COUNTS).index(family)
+    return ObjectSpec(f"{family}-{k:02d}", family, 1000 * (family_index + 1) + k)
+
+
 def _library() -> dict[str, list[ObjectSpec]]:
     splits: dict[str, list[ObjectSpec]] = {"train": [], "test": []}
-    for family_index, (family, (n_train, n_test)) in enumerate(_COUNTS.items()):
+    for family, (n_train, n_test) in _COUNTS.items():
         for k in range(n_train + n_test):
-            spec = ObjectSpec(f"{family}-{k:02d}", family, 1000 * (family_index + 1) + k)
-            splits["train" if k < n_train else "test"].append(spec)
+            splits["train" if k < n_train else "test"].append(_member(family, k))
     return splits
 
 
@@ -57,19 +62,23 @@ def library_objects(split: str, extra_per_family: int = 0) -> list[ObjectSpec]:
         raise InputError(f"extra objects per family must be >= 0, got {extra_per_family}")
     objects = list(LIBRARY[split])
     if split == "train":
-        for family_index, (family, (n_train, n_test)) in enumerate(_COUNTS.items()):
-            for k in range(n_train + n_test, n_train + n_test + extra_per_family):
-                objects.append(ObjectSpec(f"{family}-{k:02d}", family, 1000 * (family_index + 1) + k))
+        for family, (n_train, n_test) in _COUNTS.items():
+            first = n_train + n_test
+            objects += [_member(family, k) for k in range(first, first + extra_per_family)]
     return objects
 
 
 def find_object(name: str) -> ObjectSpec:
-    """A library object by name, from either split."""
+    """A library object by name, from either split, extra train members included."""
     for spec in LIBRARY["train"] + LIBRARY["test"]:
         if spec.name == name:
             return spec
+    family, _, number = name.rpartition("-")
+    if family in _COUNTS and number.isdigit() and int(number) >= sum(_COUNTS[family]):
+        return _member(family, int(number))
     names = ", ".join(s.name for s in LIBRARY["train"] + LIBRARY["test"])
-    raise InputError(f"unknown object '{name}' (library objects: {names})")
+    raise InputError(f"unknown object '{name}' (library objects: {names}, and extra train "
+                     "members numbered after them)")
 
 
 @functools.lru_cache(maxsize=64)

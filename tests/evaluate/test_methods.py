@@ -74,19 +74,28 @@ def test_shared_work_is_charged_to_every_user():
 
 
 class SlowRefinement:
-    """An estimator whose refined pose takes 0.05 s."""
+    """An estimator whose refined pose takes 0.05 s; counts the refinements."""
+
+    def __init__(self):
+        self.refinements = 0
 
     def estimate(self, view0: View, view1: View) -> NetworkEstimate:
         poses = {name: np.eye(4) for name in ("1step", "3step", "procrustes")}
-        return NetworkEstimate(poses, np.zeros((*view0.shape, 2)), view0.mask,
-                               refine=lambda T: time.sleep(0.05) or T)
+        return NetworkEstimate(poses, np.zeros((*view0.shape, 2)), view0.mask, self._refine)
+
+    def _refine(self, T: np.ndarray) -> np.ndarray:
+        self.refinements += 1
+        time.sleep(0.05)
+        return T
 
 
-def test_the_refined_pose_is_charged_to_every_method_using_it():
+def test_the_refined_pose_is_computed_once_and_charged_to_every_method_using_it():
     view = sphere_view()
-    ctx = PairContext(view, view, SlowRefinement(), seed=0)
+    estimator = SlowRefinement()
+    ctx = PairContext(view, view, estimator, seed=0)
     seconds = {name: run_method(METHODS[name], ctx).seconds
                for name in ("net-refined", "net-refined+icp", "scanalign", "net-procrustes")}
+    assert estimator.refinements == 1
     assert seconds["net-refined"] >= 0.05 and seconds["net-refined+icp"] >= 0.05
     # scanalign refines only when ICP from Procrustes fails, which it does not here.
     assert seconds["scanalign"] < 0.05 and seconds["net-procrustes"] < 0.05

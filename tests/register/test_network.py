@@ -23,3 +23,8 @@ def test_the_refined_pose_starts_from_procrustes_and_only_when_asked():
     assert refined.name == f"net-{REFINED}" and refined.last_resort and calls == []
     assert np.array_equal(refined.start_pose(), estimate.poses["procrustes"] + 1)
     assert len(calls) == 1 and np.array_equal(calls[0], estimate.poses["procrustes"])
+
+
+def test_the_refined_pose_alone_is_no_last_resort():
+    (refined,) = _estimate([]).hypotheses((REFINED,))
+    assert not refined.last_resort  # `align --pose refined` starts ICP from it first

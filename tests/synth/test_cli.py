@@ -8,6 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from scanalign.cli.main import app
+from scanalign.io.pairs import read_pair
 from scanalign.synth.objects import library_objects
 
 runner = CliRunner()
@@ -23,11 +24,16 @@ def test_renders_a_small_split(tmp_path):
 
 
 def test_extra_objects_are_rendered_and_recorded(tmp_path):
-    result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", "--size",
-                                 "48x40", "--workers", "1", "--extra-objects", "1"])
+    standard = len(library_objects("train"))
+    # Scenes take the objects in turn: scene `standard` gets the first extra one.
+    result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", str(standard + 1),
+                                 "--size", "32x24", "--workers", "1", "--extra-objects", "1"])
     assert result.exit_code == 0, result.output
     objects = json.loads((tmp_path / "ds/dataset.json").read_text())["splits"]["train"]["objects"]
-    assert len(objects) == len(library_objects("train")) + 9 and "blob-04" in objects
+    assert len(objects) == standard + 9 and "blob-04" in objects
+    scene = tmp_path / f"ds/train/{standard:05d}"
+    assert json.loads((scene / "scene.json").read_text())["object"] == "blob-04"
+    assert read_pair(scene).view0.mask.any()
 
 
 @pytest.mark.parametrize("args, message", [

@@ -42,6 +42,7 @@ def test_extra_train_objects_leave_the_standard_ones_and_the_test_split_alone():
         vertices, faces = build_mesh(spec)
         assert len(faces) >= 15_000
         assert np.isclose(np.linalg.norm(vertices, axis=1).max(), OBJECT_RADIUS)
+    assert find_object(extra[0].name) == extra[0]  # as a dataset.json names them
     with pytest.raises(InputError, match="extra objects"):
         library_objects("train", -1)
 
