@@ -22,10 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scanalign.errors import InputError, ScanalignError
-from scanalign.evaluate.methods import METHOD_NAMES
+from scanalign.evaluate.methods import METHOD_NAMES, load_network
+from scanalign.evaluate.network_steps import NetworkStep, network_steps
 from scanalign.evaluate.pairs import PairEvaluation, evaluate_scenes
 from scanalign.evaluate.plot import plot_recall
 from scanalign.evaluate.report import (
+    network_steps_table,
     pair_tables,
     pipelines_table,
     report_json,
@@ -59,10 +61,12 @@ class BenchmarkConfig:
 
 @dataclass(frozen=True)
 class BenchmarkResult:
-    """The evaluated pairs and sequences, and the seconds each part took."""
+    """The evaluated pairs and sequences, the network alone on the sequences' steps
+    (empty without weights), and the seconds each part took."""
 
     pairs: PairEvaluation
     sequences: tuple[SequenceEvaluation, ...]
+    network_steps: tuple[NetworkStep, ...]
     seconds_pairs: float
     seconds_sequences: float
 
@@ -128,7 +132,11 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
                                            turntable_prior=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
-    return BenchmarkResult(pairs, tuple(sequences), middle - start, time.perf_counter() - middle)
+    seconds_sequences = time.perf_counter() - middle
+    estimator, _ = load_network(config.weights)
+    steps = [] if estimator is None else [
+        step for folder, *_ in sequence_folders(config) for step in network_steps(folder, estimator)]
+    return BenchmarkResult(pairs, tuple(sequences), tuple(steps), middle - start, seconds_sequences)
 
 
 def command_line(config: BenchmarkConfig) -> str:
@@ -153,6 +161,8 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     tables = [*pair_tables(result.pairs)]
     if result.sequences:
         tables += [pipelines_table(result.sequences), sequences_table(result.sequences)]
+    if result.network_steps:
+        tables.append(network_steps_table(result.network_steps))
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
         "benchmark", result, config.seed, command=command_line(config)))

@@ -17,6 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from scanalign.evaluate.metrics import RECALL_LEVELS_DEG, STEP_BIN_EDGES_DEG, STRICT_AE_PCT
+from scanalign.evaluate.network_steps import (
+    BEST_OF,
+    STEP_METHODS,
+    WITHIN_DEG,
+    NetworkStep,
+    median_deg,
+    within_pct,
+)
 from scanalign.evaluate.pairs import PairEvaluation
 from scanalign.evaluate.sequences import SequenceEvaluation
 from scanalign.evaluate.summary import ALL, GroupSummary
@@ -171,6 +179,22 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
     return Table("Turntable sequences: scanalign against the classical pipeline", columns, tuple(rows),
                  "view error: orientation error of a view's world pose after aligning the world "
                  "frames; a view left unaligned counts as infinite")
+
+
+def network_steps_table(steps: Sequence[NetworkStep]) -> Table:
+    """Per turntable step size: the share of pairs each network pose has within
+    WITHIN_DEG before ICP (and the better of 3 Step and Procrustes), and their medians."""
+    groups: dict[float, list[NetworkStep]] = {}
+    for step in steps:
+        groups.setdefault(round(360.0 / step.n_views, 1), []).append(step)
+    best = " or ".join(BEST_OF)
+    columns = ("step deg", "pairs", *(f"{m} < {WITHIN_DEG:g} deg %" for m in STEP_METHODS),
+               f"{best} < {WITHIN_DEG:g} deg %", *(f"{m} median deg" for m in STEP_METHODS))
+    rows = tuple((f"{size:g}", str(len(group)), *(fmt(within_pct(group, (m,)), 1) for m in STEP_METHODS),
+                  fmt(within_pct(group, BEST_OF), 1), *(fmt(median_deg(group, m), 2) for m in STEP_METHODS))
+                 for size, group in sorted(groups.items()))
+    return Table("Turntable steps: the network alone, before ICP", columns, rows,
+                 "every consecutive pair of the sequences above, the loop pair included")
 
 
 def to_markdown(tables: Sequence[Table]) -> str:

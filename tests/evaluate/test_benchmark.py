@@ -28,6 +28,11 @@ def test_toy_benchmark(tmp_path, capsys):
     assert len(document["evaluation"]["pairs"]["records"]) == 2
     assert document["command"] in printed
     assert (out / "results.md").is_file() and (out / "recall.png").is_file()
+    # The network alone on each step of the 4-view turntable, the loop pair included.
+    assert "Turntable steps: the network alone, before ICP" in printed
+    steps = document["evaluation"]["network_steps"]
+    assert [(s["source"], s["target"]) for s in steps] == [(0, 1), (1, 2), (2, 3), (3, 0)]
+    assert all(set(s["rre_deg"]) == {"3step", "procrustes", "refined"} for s in steps)
     assert main(argv) == 0   # a second run renders nothing and gives the same figures
     assert "render: 0/0" in capsys.readouterr().err
     again = json.loads((out / "results.json").read_text())

@@ -4,8 +4,10 @@ import json
 
 import pytest
 
+from scanalign.evaluate.network_steps import NetworkStep
 from scanalign.evaluate.report import (
     fmt,
+    network_steps_table,
     pair_tables,
     pipelines_table,
     report_json,
@@ -120,3 +122,17 @@ def test_pipelines_table_counts_views_within_one_degree(sequence_evaluation):
     assert rows["network"][3] == f"{n}/{n}" and rows["network"][4] == "1/1"
     assert rows["classical"][3] == f"{n - 2}/{n}" and rows["classical"][4] == "0/1"
     assert rows["network"][0] == f"{360 / n:g}"
+
+
+def test_network_steps_table_groups_by_step_and_takes_the_better_pose():
+    def step(n_views, three, procrustes, refined):
+        return NetworkStep("s", n_views, 0, 1, {"3step": three, "procrustes": procrustes,
+                                                 "refined": refined})
+
+    table = network_steps_table([step(8, 1.0, 10.0, 2.0), step(8, 10.0, 2.0, 20.0),
+                                 step(4, 30.0, 40.0, 3.0)])
+    assert [row[:6] for row in table.rows] == [
+        ("45", "2", "50.0", "50.0", "50.0", "100.0"),   # each pose on one pair, the better on both
+        ("90", "1", "0.0", "0.0", "100.0", "0.0"),
+    ]
+    assert table.rows[0][6:] == ("5.50", "6.00", "11.00")  # medians
