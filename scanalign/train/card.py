@@ -109,10 +109,32 @@ def _lineage(config: dict) -> list[dict]:
         ancestors.append({"weights": str(path), "sha256": sha, "step": int(read_metadata(path)["step"]),
                           "wall_time_s": wall_time_s(records) if records else None,
                           "folder": str(folder)})
+        card = _card_describing(folder, sha)
+        if card is not None:
+            # Shipped weights: their card knows the rest, and keeps its logs beside it.
+            return ancestors + [_from_card(folder, generation, ancestor) for generation, ancestor
+                                in enumerate(card["initialised_from"], start=1)]
         parent_config = _run_config(folder)
         parent = json.loads(parent_config.read_text()) if parent_config is not None else {}
         init, expected = parent.get("init"), parent.get("init_sha256")
     return ancestors
+
+
+def _card_describing(folder: Path, sha: str) -> dict | None:
+    """folder/card.json when it describes the weights with this sha256, else None."""
+    path = folder / "card.json"
+    card = json.loads(path.read_text()) if path.is_file() else None
+    return card if card is not None and card.get("sha256") == sha else None
+
+
+def _from_card(folder: Path, generation: int, ancestor: dict) -> dict:
+    """An ancestor recorded by the card in `folder`, `generation` steps up from it, with
+    the log and config that card keeps of it."""
+    if ancestor["folder"] is None:
+        return ancestor
+    files = {key: folder / (_prefix(generation) + name)
+             for key, name in (("log", "metrics.jsonl"), ("config", "train_config.json"))}
+    return {**ancestor, **{key: str(path) for key, path in files.items() if path.is_file()}}
 
 
 def _curriculum(cfg: dict) -> str:
@@ -132,8 +154,11 @@ def run_logs(run: Path, card: dict) -> list[tuple[Path, str]]:
         if ancestor["folder"] is None:
             continue
         folder = Path(ancestor["folder"])
+        # An ancestor taken from a shipped card names its files; a run folder holds its own.
+        log = Path(ancestor.get("log", folder / "metrics.jsonl"))
+        config = Path(ancestor["config"]) if "config" in ancestor else _run_config(folder)
         logs += [(source, _prefix(generation) + target) for source, target in
-                 ((folder / "metrics.jsonl", "metrics.jsonl"), (_run_config(folder), "train_config.json"))
+                 ((log, "metrics.jsonl"), (config, "train_config.json"))
                  if source is not None and source.is_file()]
     return logs
 
@@ -219,6 +244,9 @@ def main() -> None:
     if shipped is None:
         card = build_card(args.run, args.command)
         logs = run_logs(args.run, card)
+        # The files an inherited ancestor's log came from are renamed by this writing.
+        card["initialised_from"] = [{k: v for k, v in a.items() if k not in ("log", "config")}
+                                    for a in card["initialised_from"]]
     else:
         # The card of weights already shipped in `out` is written again (new commands or
         # benchmark): their parent may have been the file they replaced, so the lineage

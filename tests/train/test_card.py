@@ -74,6 +74,17 @@ def test_card_written_over_the_weights_it_was_fine_tuned_from_keeps_the_parent_l
     [parent] = json.loads((shipped / "card.json").read_text())["initialised_from"]
     assert parent["step"] == 3
     assert (shipped / "parent_metrics.jsonl").read_bytes() == (first / "metrics.jsonl").read_bytes()
+    # A third run from the shipped weights: the shipped card's own lineage and logs move
+    # one generation up.
+    third = train(tiny_config(tiny_dataset, tmp_path / "third", steps=2, val_every=2,
+                              init=shipped / "flow2pose.safetensors"))
+    monkeypatch.setattr(sys, "argv", ["card", str(third), str(shipped), "--command", "c"])
+    card_main()
+    lineage = json.loads((shipped / "card.json").read_text())["initialised_from"]
+    assert [a["step"] for a in lineage] == [2, 3] and not {"log", "config"} & set(lineage[1])
+    assert (shipped / "parent_metrics.jsonl").read_bytes() == (second / "metrics.jsonl").read_bytes()
+    assert ((shipped / "parent_parent_metrics.jsonl").read_bytes()
+            == (first / "metrics.jsonl").read_bytes())
 
 
 def test_lineage_ends_at_a_parent_replaced_since_and_never_loops(tiny_dataset, tmp_path):
