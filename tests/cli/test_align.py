@@ -64,6 +64,16 @@ def test_network_weights_are_used_when_given(sequence, tmp_path, tiny_weights):
     assert (tmp_path / "c.ply").is_file()
 
 
+def test_the_refined_pose_starts_icp_when_asked_for(sequence, tmp_path, tiny_weights):
+    result = _align(sequence, "-o", tmp_path / "c.ply", "--weights", tiny_weights,
+                    "--pose", "refined", "--poses", tmp_path / "poses.json")
+    assert result.exit_code == 0, result.output
+    methods = {p["method"] for p in json.loads((tmp_path / "poses.json").read_text())["pairs"]}
+    # Each pair starts from the refined pose; FPFH + RANSAC only where that fails.
+    assert methods & {"net-refined", "fpfh"} and methods <= {"net-refined", "fpfh", "turntable",
+                                                           "turntable-fixed", "chain"}
+
+
 def _expect_refusal(result, message, tmp_path):
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
