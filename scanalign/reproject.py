@@ -20,10 +20,10 @@ from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
 from scanalign.scan import View
 
 REFINE_PASSES = 2
-"""Re-estimations after the first pose. Within 5 degrees after 0 / 1 / 2 / 3 / 4 passes:
-29 / 54 / 63 / 63 / 65 % of the 30-60 degree benchmark pairs, 1 / 18 / 28 / 28 / 26 %
-of the 60-100 degree ones (with the weights before the 69-object fine-tune); a third
-pass buys nothing for its cost."""
+"""Re-estimations after the first pose. Within 5 degrees after 0 / 1 / 2 / 3 / 4 passes
+(shipped weights): 39 / 63 / 70 / 69 / 70 % of the 30-60 degree benchmark pairs,
+5 / 24 / 33 / 33 / 31 % of the 60-100 degree ones; a third pass buys nothing for its
+cost."""
 CONVERGED_DEG = 0.25
 """A residual rotation below this ends the passes: another would not move the pose."""
 MAX_SLOPE = 10.0
