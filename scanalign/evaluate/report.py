@@ -158,13 +158,18 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
                  "% of the object size; drift: RRE of the last view's pose relative to view 0")
 
 
+def turntable_step_deg(n_views: int) -> float:
+    """The step of a full turn in `n_views` views, as the tables group by it."""
+    return round(360.0 / n_views, 1)
+
+
 def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0) -> Table:
     """Per turntable step and pipeline (network or classical), over the sequences: views
     within `within_deg` of the ground truth, sequences with every view within it, the
     median view rotation error and the median time of `align`."""
     groups: dict[tuple[float, str], list[SequenceEvaluation]] = {}
     for e in evaluations:
-        groups.setdefault((round(360.0 / e.n_views, 1), e.estimator), []).append(e)
+        groups.setdefault((turntable_step_deg(e.n_views), e.estimator), []).append(e)
     rows = []
     for (step, name), group in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1])):
         errors = [e.trajectory.per_view_deg.get(k, float("inf")) for e in group for k in range(e.n_views)]
@@ -186,7 +191,7 @@ def network_steps_table(steps: Sequence[NetworkStep]) -> Table:
     WITHIN_DEG before ICP (and the better of 3 Step and Procrustes), and their medians."""
     groups: dict[float, list[NetworkStep]] = {}
     for step in steps:
-        groups.setdefault(round(360.0 / step.n_views, 1), []).append(step)
+        groups.setdefault(turntable_step_deg(step.n_views), []).append(step)
     best = " or ".join(BEST_OF)
     columns = ("step deg", "pairs", *(f"{m} < {WITHIN_DEG:g} deg %" for m in STEP_METHODS),
                f"{best} < {WITHIN_DEG:g} deg %", *(f"{m} median deg" for m in STEP_METHODS))

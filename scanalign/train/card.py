@@ -223,16 +223,6 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def _shipped_card(out: Path, weights: Path) -> dict | None:
-    """out/card.json when it describes these very weights (same sha256), else None."""
-    path = out / "card.json"
-    if not path.is_file():
-        return None
-    card = json.loads(path.read_text())
-    same = card.get("sha256") == weights_sha256(weights)
-    return card if same else None
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
@@ -240,7 +230,7 @@ def main() -> None:
     parser.add_argument("--command", action="append", default=[], help="a command that made it")
     parser.add_argument("--benchmark", type=Path, default=None, help="results.md of the benchmark")
     args = parser.parse_args()
-    shipped = _shipped_card(args.out, args.run / "best.safetensors")
+    shipped = _card_describing(args.out, weights_sha256(args.run / "best.safetensors"))
     if shipped is None:
         card = build_card(args.run, args.command)
         logs = run_logs(args.run, card)
