@@ -10,7 +10,7 @@ through a callback `progress(stage, done, total, status)`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -124,7 +124,8 @@ class AlignResult:
     pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i];
     loop_correction_deg: the largest rotation the optimisation applied to a view;
     turntable_step: the step common to most pairs, None when there is none;
-    rechecked: the odometry pairs registered again from it;
+    rechecked: the pairs registered again from it (odometry, and the loop edge of a
+    full turn);
     object_size: scene units; world: which frame the world is.
     """
 
@@ -171,7 +172,9 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     pairs, step, rechecked = _turntable(clouds, pairs, options, progress)
     t_turntable = clock.lap()
     loop = _wants_loop(pairs, options)
-    pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress, step)
+    pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
+    pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, len(views), options, progress)
+    rechecked += rechecked_loop
     t_loop = clock.lap()
     graph = _optimise(views, pairs, clouds[0].size, options, progress)
     reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
@@ -272,8 +275,39 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
     step = common_step([result.T_1_from_0 for _, result in pairs], size, options.turntable)
     if step is None:
         return pairs, None, ()
-    redo = [i for i, (_, result) in enumerate(pairs)
-            if not (result.ok and step.contains(result.T_1_from_0, size, options.turntable))]
+    return _recheck(clouds, pairs, range(len(pairs)), step, options, progress)
+
+
+def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None, n_views: int,
+                    options: AlignOptions, progress):
+    """(pairs, common step or None, rechecked pairs) once the loop edge is registered.
+
+    When the step makes a full turn in n_views steps, last -> first is one more step, so
+    the loop edge is rechecked like the odometry pairs. Where the odometry pairs had no
+    step in common, the loop edge also counts towards one: on a 4-view turntable two
+    right steps (one of them the loop) outvote two wrong ones that agree with nothing,
+    and then every pair is rechecked from it.
+    """
+    loop = [i for i, ((_, _, kind), _) in enumerate(pairs) if kind == "loop"]
+    if options.turntable is None or not loop:
+        return pairs, step, ()
+    found = step
+    steps = [i for i, ((_, _, kind), _) in enumerate(pairs) if kind in ("odometry", "loop")]
+    if step is None:
+        step = common_step([pairs[i][1].T_1_from_0 for i in steps], clouds[0].size,
+                           options.turntable)
+    if step is None or not is_full_turn(step, n_views, options.turntable):
+        return pairs, found, ()
+    return _recheck(clouds, pairs, loop if found is not None else steps, step, options, progress)
+
+
+def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: CommonStep,
+             options: AlignOptions, progress):
+    """(pairs, step, rechecked pairs): the candidates that failed or lie outside the
+    step's window registered again from it."""
+    size = clouds[0].size
+    redo = [i for i in candidates
+            if not (pairs[i][1].ok and step.contains(pairs[i][1].T_1_from_0, size, options.turntable))]
     pairs = list(pairs)
     for done, i in enumerate(redo):
         (s, t, kind), result = pairs[i]
@@ -303,11 +337,9 @@ def _wants_loop(pairs: list[_Pair], options: AlignOptions) -> bool:
 
 
 def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator,
-              progress, step: CommonStep | None = None) -> list[_Pair]:
+              progress) -> list[_Pair]:
     """The skip edges (k -> k + 2) and the loop edge (last -> first) asked for, each
-    started from the chained odometry where it reaches both views. When the turntable
-    step makes a full turn in n steps, the loop edge is one more step: it is also
-    started from it, and a pose that agrees with it wins."""
+    started from the chained odometry where it reaches both views."""
     n = len(views)
     wanted: list[tuple[int, int, EdgeKind]] = []
     if options.skip_edges:
@@ -322,8 +354,6 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
             start = PoseHypothesis("chain", invert(chained[t]) @ chained[s])
         hypotheses = _hypotheses(views[s], views[t], estimator, start)
         result = register_pair(clouds[s], clouds[t], hypotheses, options.register)
-        if kind == "loop" and step is not None and is_full_turn(step, n, options.turntable):
-            result = _with_step(result, clouds[s], clouds[t], step, options)
         closures.append(((s, t, kind), result))
         progress("loop closure", i + 1, len(wanted), _status(s, t, result))
     return closures

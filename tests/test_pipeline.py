@@ -1,5 +1,6 @@
 """align_sequence end to end on small rendered turntables, and its written outputs."""
 
+import dataclasses
 import json
 
 import cv2
@@ -150,6 +151,29 @@ class TestAlignSequence:
         without = align_sequence(views, AlignOptions(register=no_fallback, loop=False,
                                                      turntable=None), pose_estimator=one_wrong)
         assert not without.pairs[2].registered and without.turntable_step is None
+
+    def test_the_loop_edge_of_a_full_turn_counts_towards_the_step(self):
+        views = cached_turntable(4, 90)
+        wrong_axes = {id(views[0]): (0, 1, 0), id(views[2]): (1, 0, 0)}
+
+        def two_wrong(v0: View, v1: View) -> list[PoseHypothesis]:
+            # 0 -> 1 and 2 -> 3 get starts ICP cannot recover from, each wrong its own way
+            # so that they agree on no step; 1 -> 2 and the loop 3 -> 0 are right.
+            if id(v0) in wrong_axes:
+                return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0,
+                                                        axis=wrong_axes[id(v0)]))]
+            return gt_estimator(v0, v1)
+
+        options = AlignOptions(register=RegisterOptions(fallback=False), loop=True)
+        result = align_sequence(views, options, pose_estimator=two_wrong)
+        assert sorted(result.rechecked) == [(0, 1), (2, 3)]
+        assert rotation_angle_deg(result.turntable_step.T[:3, :3]) == pytest.approx(90.0, abs=0.5)
+        assert len(result.aligned_views) == 4
+        assert max(world_errors_deg(result, views).values()) < 1.0
+        odometry_only = align_sequence(views, dataclasses.replace(options, loop=False),
+                                       pose_estimator=two_wrong)
+        assert odometry_only.turntable_step is None
+        assert len(odometry_only.aligned_views) < 4
 
     def test_loop_can_be_refused(self, turntable8):
         result = align_sequence(turntable8[:4], AlignOptions(loop=False))
