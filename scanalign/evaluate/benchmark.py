@@ -38,6 +38,7 @@ from scanalign.evaluate.report import (
 )
 from scanalign.evaluate.run import recall_panels
 from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
+from scanalign.evaluate.targets import benchmark_targets, targets_table
 from scanalign.io.dataset import list_scenes
 from scanalign.synth import PairOptions, render_dataset, render_sequence
 
@@ -158,14 +159,15 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(result.sequences)} "
               f"sequences ({config.size[0]}x{config.size[1]}, seed {config.seed}, weights "
               f"{result.pairs.weights or 'none'}).\n\nReproduce: `{command_line(config)}`\n")
-    tables = [*pair_tables(result.pairs)]
+    targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps)
+    tables = [targets_table(targets), *pair_tables(result.pairs)]
     if result.sequences:
         tables += [pipelines_table(result.sequences), sequences_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
-        "benchmark", result, config.seed, command=command_line(config)))
+        "benchmark", result, config.seed, command=command_line(config), targets=targets))
     plot_recall(recall_panels(result.pairs), config.out / "recall.png")
     return header + "\n" + to_markdown(tables)
 

@@ -28,6 +28,9 @@ def test_toy_benchmark(tmp_path, capsys):
     assert len(document["evaluation"]["pairs"]["records"]) == 2
     assert document["command"] in printed
     assert (out / "results.md").is_file() and (out / "recall.png").is_file()
+    # The issues' targets the run can decide, first; icp alone gives no network figures.
+    assert printed.index("Targets of the issues") < printed.index("Poses, all pairs")
+    assert {t["issue"] for t in document["targets"]} == {5}
     # The network alone on each step of the 4-view turntable, the loop pair included.
     assert "Turntable steps: the network alone, before ICP" in printed
     steps = document["evaluation"]["network_steps"]

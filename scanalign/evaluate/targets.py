@@ -1,0 +1,179 @@
+"""The issues' numeric targets checked against a benchmark's own figures: each target, the
+figure measured and whether it is met, so that the benchmark says plainly what falls
+short instead of leaving the comparison to the reader.
+
+Issue 4 (network): on inconsistent-light pairs 30-60 degrees apart, the 3 Step AE (unit
+cube, median) at most the paper's 0.035 and the better of 3 Step and Procrustes within
+5 degrees on 90 % of pairs; with consistent light an AE at most the paper's 0.023; one
+pair's inference under 0.5 s. Issue 5 (align): every view within 1 degree on 9 of 10
+8 x 45 sequences and on 8 of 10 5 x 72 and 4 x 90 ones; the network's pose alone within
+5 degrees on 90 % of the 45-degree steps; the fused cloud's median distance to the mesh
+under 0.5 % of the size; against the classical pipeline on every step size as many
+views within 1 degree, a lower median view error and less time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from scanalign.evaluate.network_steps import BEST_OF, STEP_METHODS, WITHIN_DEG, NetworkStep, within_pct
+from scanalign.evaluate.pairs import PairRecord
+from scanalign.evaluate.report import Table, turntable_step_deg
+from scanalign.evaluate.sequences import CLASSICAL, SequenceEvaluation
+
+PAPER_AE_INCONSISTENT = 0.035
+PAPER_AE_CONSISTENT = 0.023
+NETWORK_ANGLES_DEG = (30.0, 60.0)
+MAX_INFERENCE_S = 0.5
+WITHIN_PCT = 90.0
+VIEW_WITHIN_DEG = 1.0
+SEQUENCES_ALL_WITHIN = {45.0: 0.9, 72.0: 0.8, 90.0: 0.8}
+"""Turntable step -> share of the sequences with every view within VIEW_WITHIN_DEG."""
+NETWORK_STEP_DEG = 45.0
+MESH_MEDIAN_PCT = 0.5
+
+
+@dataclass(frozen=True)
+class TargetCheck:
+    """One target: the issue it belongs to, what it asks, the figure measured, met."""
+
+    issue: int
+    target: str
+    measured: str
+    met: bool
+
+
+def benchmark_targets(records: Sequence[PairRecord], sequences: Sequence[SequenceEvaluation],
+                      steps: Sequence[NetworkStep]) -> list[TargetCheck]:
+    """Every target the given figures can decide (a part of the benchmark that was not
+    run, e.g. no sequences, gives none of its targets)."""
+    return [*network_targets(records), *align_targets(sequences, steps)]
+
+
+def network_targets(records: Sequence[PairRecord]) -> list[TargetCheck]:
+    """Issue 4's targets on the pair records (the methods net-3step, net-procrustes)."""
+    lo, hi = NETWORK_ANGLES_DEG
+    mid = [r for r in records if r.light == "inconsistent" and lo <= r.angle_deg <= hi]
+    consistent = [r for r in records if r.light == "consistent"]
+    checks = []
+    if mid and _has(mid, "net-3step"):
+        ae = _median_of([_errors(r, "net-3step").ae_cube for r in mid])
+        checks.append(_at_most(4, f"3 Step AE (unit cube, median), inconsistent light, "
+                                  f"{lo:g}-{hi:g} deg pairs (n={len(mid)})", ae, PAPER_AE_INCONSISTENT, 4))
+    if mid and _has(mid, "net-3step") and _has(mid, "net-procrustes"):
+        hits = [min(_errors(r, "net-3step").rre_deg, _errors(r, "net-procrustes").rre_deg) < WITHIN_DEG
+                for r in mid]
+        pct = 100.0 * float(np.mean(hits))
+        checks.append(TargetCheck(4, f"better of 3 Step and Procrustes within {WITHIN_DEG:g} deg, "
+                                     f"same pairs, % (at least {WITHIN_PCT:g})",
+                                  f"{pct:.1f}", pct >= WITHIN_PCT))
+    if consistent and _has(consistent, "net-3step"):
+        ae = _median_of([_errors(r, "net-3step").ae_cube for r in consistent])
+        checks.append(_at_most(4, f"3 Step AE (unit cube, median), consistent light "
+                                  f"(n={len(consistent)})", ae, PAPER_AE_CONSISTENT, 4))
+    if _has(records, "net-3step"):
+        seconds = float(np.mean([_outcome(r, "net-3step").seconds for r in records]))
+        checks.append(_at_most(4, "inference of one pair (network pass, s)", seconds,
+                               MAX_INFERENCE_S, 3, strict=True))
+    return checks
+
+
+def align_targets(sequences: Sequence[SequenceEvaluation],
+                  steps: Sequence[NetworkStep]) -> list[TargetCheck]:
+    """Issue 5's targets on the benchmark's turntable sequences."""
+    checks = []
+    network = _by_step([e for e in sequences if e.estimator.startswith("network")])
+    classical = _by_step([e for e in sequences if e.estimator == CLASSICAL])
+    for step, group in sorted(network.items()):
+        share = SEQUENCES_ALL_WITHIN.get(step)
+        if share is None:
+            continue
+        done = sum(_all_within(e) for e in group)
+        need = int(np.ceil(share * len(group)))
+        checks.append(TargetCheck(5, f"{group[0].n_views} x {step:g} deg: sequences with every view "
+                                     f"within {VIEW_WITHIN_DEG:g} deg (at least {need})",
+                                  f"{done}/{len(group)}", done >= need))
+    on_step = [s for s in steps if turntable_step_deg(s.n_views) == NETWORK_STEP_DEG]
+    if on_step:
+        best = max((*((m,) for m in STEP_METHODS), BEST_OF), key=lambda ms: within_pct(on_step, ms))
+        pct = within_pct(on_step, best)
+        checks.append(TargetCheck(5, f"network alone within {WITHIN_DEG:g} deg on {NETWORK_STEP_DEG:g}-deg "
+                                     f"steps, % (at least {WITHIN_PCT:g}; best pose: "
+                                     f"{' or '.join(best)})", f"{pct:.1f}", pct >= WITHIN_PCT))
+    aligned = [e for group in network.values() for e in group
+               if len(e.aligned_views) == e.n_views and e.surface is not None]
+    if aligned:
+        worst = max(e.surface.median_pct for e in aligned)
+        checks.append(_at_most(5, f"cloud-to-mesh median, worst of the {len(aligned)} fully aligned "
+                                  "sequences (% of size)", worst, MESH_MEDIAN_PCT, 3, strict=True))
+    for step in sorted(set(network) & set(classical)):
+        checks += _against_classical(step, network[step], classical[step])
+    return checks
+
+
+def _against_classical(step: float, ours: list[SequenceEvaluation],
+                       theirs: list[SequenceEvaluation]) -> list[TargetCheck]:
+    a, b = _view_errors(ours), _view_errors(theirs)
+    within_a, within_b = sum(a < VIEW_WITHIN_DEG), sum(b < VIEW_WITHIN_DEG)
+    med_a, med_b = float(np.median(a)), float(np.median(b))
+    s_a = float(np.median([e.seconds for e in ours]))
+    s_b = float(np.median([e.seconds for e in theirs]))
+    return [
+        TargetCheck(5, f"{step:g} deg: views within {VIEW_WITHIN_DEG:g} deg, scanalign vs classical "
+                       "(at least as many)", f"{within_a} vs {within_b}", within_a >= within_b),
+        TargetCheck(5, f"{step:g} deg: median view error, deg (lower than classical)",
+                    f"{med_a:.3f} vs {med_b:.3f}", med_a < med_b),
+        TargetCheck(5, f"{step:g} deg: median time, s (less than classical)",
+                    f"{s_a:.2f} vs {s_b:.2f}", s_a < s_b),
+    ]
+
+
+def _at_most(issue: int, target: str, value: float, limit: float, digits: int,
+             strict: bool = False) -> TargetCheck:
+    met = value < limit if strict else value <= limit
+    word = "under" if strict else "at most"
+    return TargetCheck(issue, f"{target} ({word} {limit:g})", f"{value:.{digits}f}", bool(met))
+
+
+def _median_of(values: list[float]) -> float:
+    """A failure (infinite) counts as the largest value, as in the tables."""
+    return float(np.median(values))
+
+
+def _outcome(record: PairRecord, method: str):
+    return next(o for o in record.outcomes if o.method == method)
+
+
+def _errors(record: PairRecord, method: str):
+    return _outcome(record, method).errors
+
+
+def _has(records: Sequence[PairRecord], method: str) -> bool:
+    return all(any(o.method == method for o in r.outcomes) for r in records)
+
+
+def _by_step(evaluations: Sequence[SequenceEvaluation]) -> dict[float, list[SequenceEvaluation]]:
+    groups: dict[float, list[SequenceEvaluation]] = {}
+    for e in evaluations:
+        groups.setdefault(turntable_step_deg(e.n_views), []).append(e)
+    return groups
+
+
+def _view_errors(group: Sequence[SequenceEvaluation]) -> np.ndarray:
+    """Rotation error of every view of the group, infinite where a view was not aligned."""
+    return np.array([e.trajectory.per_view_deg.get(k, np.inf) for e in group for k in range(e.n_views)])
+
+
+def _all_within(e: SequenceEvaluation) -> bool:
+    return bool(np.all(_view_errors([e]) < VIEW_WITHIN_DEG))
+
+
+def targets_table(checks: Sequence[TargetCheck]) -> Table:
+    """The checks as a table, unmet targets marked NO."""
+    rows = tuple((str(c.issue), c.target, c.measured, "yes" if c.met else "NO") for c in checks)
+    return Table("Targets of the issues", ("issue", "target", "measured", "met"), rows,
+                 "every figure above is also in the tables below; 'classical': FPFH + RANSAC, "
+                 "coarse-to-fine ICP, pose graph with the loop edge")
