@@ -92,7 +92,7 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
         if share is None:
             continue
         done = sum(_all_within(e) for e in group)
-        need = int(np.ceil(share * len(group)))
+        need = int(np.ceil(share * len(group) - 1e-9))  # 0.9 x 10 is 9, whatever the float
         checks.append(TargetCheck(5, f"{group[0].n_views} x {step:g} deg: sequences with every view "
                                      f"within {VIEW_WITHIN_DEG:g} deg (at least {need})",
                                   f"{done}/{len(group)}", done >= need))
