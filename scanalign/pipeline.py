@@ -10,7 +10,7 @@ through a callback `progress(stage, done, total, status)`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -235,12 +235,16 @@ def _prepare(views: Sequence[View], options: AlignOptions, progress: Progress) -
 
 
 def _hypotheses(view0: View, view1: View, estimator: PoseEstimator | None,
-                chained: PoseHypothesis | None = None) -> list[PoseHypothesis]:
-    """The estimator's hypotheses (after the chained one if given); identity without both."""
-    given = list(estimator(view0, view1)) if estimator else []
+                chained: PoseHypothesis | None = None) -> Iterator[PoseHypothesis]:
+    """The estimator's hypotheses (after the chained one if given); identity without both.
+    Drawn lazily: when the chained pose passes its verdict (a loop edge of a good
+    odometry), the network never runs on the pair."""
     if chained is not None:
-        return [chained, *given]
-    return given if estimator else [identity_hypothesis()]
+        yield chained
+    if estimator:
+        yield from estimator(view0, view1)
+    elif chained is None:
+        yield identity_hypothesis()
 
 
 def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list[_Pair]:

@@ -125,6 +125,19 @@ class TestAlignSequence:
         assert not any(p.fallback_used for p in result.pairs)
         assert max(world_errors_deg(result, views).values()) < 0.5
 
+    def test_a_loop_edge_the_chain_registers_never_runs_the_estimator(self, turntable8):
+        pairs_seen = []
+
+        def counting(v0: View, v1: View) -> list[PoseHypothesis]:
+            index = {id(v): k for k, v in enumerate(turntable8)}
+            pairs_seen.append((index[id(v0)], index[id(v1)]))
+            return gt_estimator(v0, v1)
+
+        result = align_sequence(turntable8, pose_estimator=counting)
+        loop = result.pairs[-1]
+        assert (loop.kind, loop.method, loop.registered) == ("loop", "chain", True)
+        assert pairs_seen == [(k, k + 1) for k in range(7)]
+
     def test_fallback_replaces_a_wrong_network_pose(self):
         views = cached_turntable(3, 45)
         result = align_sequence(views, pose_estimator=wrong_estimator)
