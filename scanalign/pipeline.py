@@ -237,8 +237,8 @@ def _prepare(views: Sequence[View], options: AlignOptions, progress: Progress) -
 def _hypotheses(view0: View, view1: View, estimator: PoseEstimator | None,
                 chained: PoseHypothesis | None = None) -> Iterator[PoseHypothesis]:
     """The estimator's hypotheses (after the chained one if given); identity without both.
-    Drawn lazily: when the chained pose passes its verdict (a loop edge of a good
-    odometry), the network never runs on the pair."""
+    Drawn lazily: when the chained pose passes its verdict (a loop or skip edge of a
+    good odometry), the network never runs on the pair."""
     if chained is not None:
         yield chained
     if estimator:
@@ -298,6 +298,8 @@ def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None, n_views
     found = step
     steps = [i for i, ((_, _, kind), _) in enumerate(pairs) if kind in ("odometry", "loop")]
     if step is None:
+        # Any group large enough without the loop edge would have been found from the
+        # odometry alone, so the step found now is one the loop edge agrees with.
         step = common_step([pairs[i][1].T_1_from_0 for i in steps], clouds[0].size,
                            options.turntable)
     if step is None or not is_full_turn(step, n_views, options.turntable):

@@ -7,7 +7,7 @@ cube, median) at most the paper's 0.035 and the better of 3 Step and Procrustes 
 5 degrees on 90 % of pairs; with consistent light an AE at most the paper's 0.023; one
 pair's inference under 0.5 s. Issue 5 (align): every view within 1 degree on 9 of 10
 8 x 45 sequences and on 8 of 10 5 x 72 and 4 x 90 ones; the network's pose alone within
-5 degrees on 90 % of the 45-degree steps; the fused cloud's median distance to the mesh
+5 degrees on 90 % of the 45-degree steps (the refined pose); the fused cloud's median distance to the mesh
 under 0.5 % of the size; against the classical pipeline on every step size as many
 views within 1 degree, a lower median view error and less time.
 """
@@ -19,10 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scanalign.evaluate.network_steps import BEST_OF, STEP_METHODS, WITHIN_DEG, NetworkStep, within_pct
+from scanalign.evaluate.network_steps import WITHIN_DEG, NetworkStep, within_pct
 from scanalign.evaluate.pairs import PairRecord
 from scanalign.evaluate.report import Table, turntable_step_deg
 from scanalign.evaluate.sequences import CLASSICAL, SequenceEvaluation
+from scanalign.register.network import REFINED
 
 PAPER_AE_INCONSISTENT = 0.035
 PAPER_AE_CONSISTENT = 0.023
@@ -72,8 +73,8 @@ def network_targets(records: Sequence[PairRecord]) -> list[TargetCheck]:
                                   f"{pct:.1f}", pct >= WITHIN_PCT))
     if consistent and _has(consistent, "net-3step"):
         ae = _median_of([_errors(r, "net-3step").ae_cube for r in consistent])
-        checks.append(_at_most(4, f"3 Step AE (unit cube, median), consistent light "
-                                  f"(n={len(consistent)})", ae, PAPER_AE_CONSISTENT, 4))
+        checks.append(_at_most(4, f"3 Step AE (unit cube, median), consistent light, all "
+                                  f"steps (n={len(consistent)})", ae, PAPER_AE_CONSISTENT, 4))
     if _has(records, "net-3step"):
         seconds = float(np.mean([_outcome(r, "net-3step").seconds for r in records]))
         checks.append(_at_most(4, "inference of one pair (network pass, s)", seconds,
@@ -98,11 +99,12 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
                                   f"{done}/{len(group)}", done >= need))
     on_step = [s for s in steps if turntable_step_deg(s.n_views) == NETWORK_STEP_DEG]
     if on_step:
-        best = max((*((m,) for m in STEP_METHODS), BEST_OF), key=lambda ms: within_pct(on_step, ms))
-        pct = within_pct(on_step, best)
-        checks.append(TargetCheck(5, f"network alone within {WITHIN_DEG:g} deg on {NETWORK_STEP_DEG:g}-deg "
-                                     f"steps, % (at least {WITHIN_PCT:g}; best pose: "
-                                     f"{' or '.join(best)})", f"{pct:.1f}", pct >= WITHIN_PCT))
+        # One pose fixed in advance (the best the network gives alone, what `align --pose
+        # refined` starts ICP from), not the best per pair picked with the ground truth.
+        pct = within_pct(on_step, (REFINED,))
+        checks.append(TargetCheck(5, f"network alone (refined pose) within {WITHIN_DEG:g} deg on "
+                                     f"{NETWORK_STEP_DEG:g}-deg steps, % (at least {WITHIN_PCT:g})",
+                                  f"{pct:.1f}", pct >= WITHIN_PCT))
     aligned = [e for group in network.values() for e in group
                if len(e.aligned_views) == e.n_views and e.surface is not None]
     if aligned:

@@ -73,11 +73,18 @@ def test_align_targets(sequence_evaluation):
     checks = by_target(align_targets(ours + theirs, steps))
     assert checks[f"{n} x 90 deg: sequences with every view within 1 deg"] == ("4/5", True)
     network_alone = next(v for k, v in checks.items() if k.startswith("network alone"))
-    assert network_alone == ("100.0", True)       # the refined pose, best of the poses
+    assert network_alone == ("100.0", True)       # the refined pose, fixed in advance
     assert checks["cloud-to-mesh median, worst of the 5 fully aligned sequences"] == ("0.100", True)
     assert checks["90 deg: views within 1 deg, scanalign vs classical"] == ("19 vs 15", True)
     assert checks["90 deg: median view error, deg"] == ("0.200 vs 0.300", True)
     assert checks["90 deg: median time, s"] == ("2.00 vs 1.00", False)
+    # Two of five off by 3 degrees: 3 of 5 is under the 8 of 10 asked for.
+    worse = ours[:3] + [ours[-1]] * 2
+    steps_off = [dataclasses.replace(s, rre_deg={**s.rre_deg, "refined": 6.0}) for s in steps]
+    checks = by_target(align_targets(worse + theirs, steps_off[:1] + steps))
+    assert checks[f"{n} x 90 deg: sequences with every view within 1 deg"] == ("3/5", False)
+    network_alone = next(v for k, v in checks.items() if k.startswith("network alone"))
+    assert network_alone == ("66.7", False)
 
 
 def test_targets_table_marks_what_is_not_met():
