@@ -163,6 +163,22 @@ def turntable_step_deg(n_views: int) -> float:
     return round(360.0 / n_views, 1)
 
 
+def by_turntable_step(items: Sequence) -> dict[float, list]:
+    """Items with an `n_views` (sequence evaluations, network steps) grouped by the
+    turntable step of their sequence."""
+    groups: dict[float, list] = {}
+    for item in items:
+        groups.setdefault(turntable_step_deg(item.n_views), []).append(item)
+    return groups
+
+
+def view_errors_deg(evaluations: Sequence[SequenceEvaluation]) -> np.ndarray:
+    """(N,) rotation error of every view of the evaluations, in order; infinite where a
+    view was left unaligned."""
+    return np.array([e.trajectory.per_view_deg.get(k, np.inf)
+                     for e in evaluations for k in range(e.n_views)])
+
+
 def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0) -> Table:
     """Per turntable step and pipeline (network or classical), over the sequences: views
     within `within_deg` of the ground truth, sequences with every view within it, the
@@ -172,10 +188,9 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
         groups.setdefault((turntable_step_deg(e.n_views), e.estimator), []).append(e)
     rows = []
     for (step, name), group in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1])):
-        errors = [e.trajectory.per_view_deg.get(k, float("inf")) for e in group for k in range(e.n_views)]
-        within = sum(err < within_deg for err in errors)
-        all_within = sum(all(e.trajectory.per_view_deg.get(k, float("inf")) < within_deg
-                             for k in range(e.n_views)) for e in group)
+        errors = view_errors_deg(group)
+        within = int(np.sum(errors < within_deg))
+        all_within = sum(bool(np.all(view_errors_deg([e]) < within_deg)) for e in group)
         rows.append((f"{step:g}", name, str(len(group)), f"{within}/{len(errors)}",
                      f"{all_within}/{len(group)}", fmt(float(np.median(errors)), 2),
                      fmt(float(np.median([e.seconds for e in group])), 1)))
@@ -189,9 +204,7 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
 def network_steps_table(steps: Sequence[NetworkStep]) -> Table:
     """Per turntable step size: the share of pairs each network pose has within
     WITHIN_DEG before ICP (and the better of 3 Step and Procrustes), and their medians."""
-    groups: dict[float, list[NetworkStep]] = {}
-    for step in steps:
-        groups.setdefault(turntable_step_deg(step.n_views), []).append(step)
+    groups = by_turntable_step(steps)
     best = " or ".join(BEST_OF)
     columns = ("step deg", "pairs", *(f"{m} < {WITHIN_DEG:g} deg %" for m in STEP_METHODS),
                f"{best} < {WITHIN_DEG:g} deg %", *(f"{m} median deg" for m in STEP_METHODS))

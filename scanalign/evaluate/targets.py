@@ -21,7 +21,7 @@ import numpy as np
 
 from scanalign.evaluate.network_steps import WITHIN_DEG, NetworkStep, within_pct
 from scanalign.evaluate.pairs import PairRecord
-from scanalign.evaluate.report import Table, turntable_step_deg
+from scanalign.evaluate.report import Table, by_turntable_step, turntable_step_deg, view_errors_deg
 from scanalign.evaluate.sequences import CLASSICAL, SequenceEvaluation
 from scanalign.register.network import REFINED
 
@@ -61,7 +61,8 @@ def network_targets(records: Sequence[PairRecord]) -> list[TargetCheck]:
     consistent = [r for r in records if r.light == "consistent"]
     checks = []
     if mid and _has(mid, "net-3step"):
-        ae = _median_of([_errors(r, "net-3step").ae_cube for r in mid])
+        # A failed pair (infinite AE) counts as the worst, as in the tables.
+        ae = float(np.median([_errors(r, "net-3step").ae_cube for r in mid]))
         checks.append(_at_most(4, f"3 Step AE (unit cube, median), inconsistent light, "
                                   f"{lo:g}-{hi:g} deg pairs (n={len(mid)})", ae, PAPER_AE_INCONSISTENT, 4))
     if mid and _has(mid, "net-3step") and _has(mid, "net-procrustes"):
@@ -72,7 +73,7 @@ def network_targets(records: Sequence[PairRecord]) -> list[TargetCheck]:
                                      f"same pairs, % (at least {WITHIN_PCT:g})",
                                   f"{pct:.1f}", pct >= WITHIN_PCT))
     if consistent and _has(consistent, "net-3step"):
-        ae = _median_of([_errors(r, "net-3step").ae_cube for r in consistent])
+        ae = float(np.median([_errors(r, "net-3step").ae_cube for r in consistent]))
         checks.append(_at_most(4, f"3 Step AE (unit cube, median), consistent light, all "
                                   f"steps (n={len(consistent)})", ae, PAPER_AE_CONSISTENT, 4))
     if _has(records, "net-3step"):
@@ -86,8 +87,8 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
                   steps: Sequence[NetworkStep]) -> list[TargetCheck]:
     """Issue 5's targets on the benchmark's turntable sequences."""
     checks = []
-    network = _by_step([e for e in sequences if e.estimator.startswith("network")])
-    classical = _by_step([e for e in sequences if e.estimator == CLASSICAL])
+    network = by_turntable_step([e for e in sequences if e.estimator.startswith("network")])
+    classical = by_turntable_step([e for e in sequences if e.estimator == CLASSICAL])
     for step, group in sorted(network.items()):
         share = SEQUENCES_ALL_WITHIN.get(step)
         if share is None:
@@ -118,7 +119,7 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
 
 def _against_classical(step: float, ours: list[SequenceEvaluation],
                        theirs: list[SequenceEvaluation]) -> list[TargetCheck]:
-    a, b = _view_errors(ours), _view_errors(theirs)
+    a, b = view_errors_deg(ours), view_errors_deg(theirs)
     within_a, within_b = sum(a < VIEW_WITHIN_DEG), sum(b < VIEW_WITHIN_DEG)
     med_a, med_b = float(np.median(a)), float(np.median(b))
     s_a = float(np.median([e.seconds for e in ours]))
@@ -140,11 +141,6 @@ def _at_most(issue: int, target: str, value: float, limit: float, digits: int,
     return TargetCheck(issue, f"{target} ({word} {limit:g})", f"{value:.{digits}f}", bool(met))
 
 
-def _median_of(values: list[float]) -> float:
-    """A failure (infinite) counts as the largest value, as in the tables."""
-    return float(np.median(values))
-
-
 def _outcome(record: PairRecord, method: str):
     return next(o for o in record.outcomes if o.method == method)
 
@@ -157,20 +153,8 @@ def _has(records: Sequence[PairRecord], method: str) -> bool:
     return all(any(o.method == method for o in r.outcomes) for r in records)
 
 
-def _by_step(evaluations: Sequence[SequenceEvaluation]) -> dict[float, list[SequenceEvaluation]]:
-    groups: dict[float, list[SequenceEvaluation]] = {}
-    for e in evaluations:
-        groups.setdefault(turntable_step_deg(e.n_views), []).append(e)
-    return groups
-
-
-def _view_errors(group: Sequence[SequenceEvaluation]) -> np.ndarray:
-    """Rotation error of every view of the group, infinite where a view was not aligned."""
-    return np.array([e.trajectory.per_view_deg.get(k, np.inf) for e in group for k in range(e.n_views)])
-
-
 def _all_within(e: SequenceEvaluation) -> bool:
-    return bool(np.all(_view_errors([e]) < VIEW_WITHIN_DEG))
+    return bool(np.all(view_errors_deg([e]) < VIEW_WITHIN_DEG))
 
 
 def targets_table(checks: Sequence[TargetCheck]) -> Table:
