@@ -1,5 +1,5 @@
-"""`align` as stages: prepare -> pairwise -> turntable -> loop closure -> pose graph -> fusion
--> write.
+"""`align` as stages: prepare -> pairwise -> turntable -> loop closure -> pose graph -> joint
+refinement -> fusion -> write.
 
 `align_sequence` is the one entry point: views in, an AlignResult out (world poses, the
 report of every registered pair, the fused cloud, stage times, warnings);
@@ -34,6 +34,7 @@ from scanalign.io.png import write_png
 from scanalign.io.pointcloud import write_mesh, write_point_cloud, write_pose_graph, write_poses
 from scanalign.preview import preview_image
 from scanalign.register import (
+    JointOptions,
     PairResult,
     PoseHypothesis,
     RegisterOptions,
@@ -41,6 +42,7 @@ from scanalign.register import (
     identity_hypothesis,
     object_size,
     reconsider,
+    refine_jointly,
     register_pair,
 )
 from scanalign.scan import View
@@ -63,7 +65,9 @@ class AlignOptions:
     min_valid_pixels: fewer valid depth pixels make a view unusable; gt_world: the world
     is view 0's ground-truth frame when it has R, t (else its camera frame);
     mesh: also build a Poisson mesh with these options; turntable: detect a step common
-    to most pairs and register the pairs that disagree with it again from it (None: off).
+    to most pairs and register the pairs that disagree with it again from it (None: off);
+    joint: after the pose graph, refine each aligned view against all the others at
+    once (None: off).
     """
 
     register: RegisterOptions = field(default_factory=RegisterOptions)
@@ -71,6 +75,7 @@ class AlignOptions:
     fuse: FuseOptions = field(default_factory=FuseOptions)
     mesh: MeshOptions | None = None
     turntable: TurntableOptions | None = field(default_factory=TurntableOptions)
+    joint: JointOptions | None = field(default_factory=JointOptions)
     loop: bool | None = None
     skip_edges: bool = False
     strict: bool = False
@@ -108,11 +113,13 @@ class StageTimes:
     turntable: float = 0.0
     loop: float = 0.0
     graph: float = 0.0
+    refine: float = 0.0
     fuse: float = 0.0
 
     @property
     def total(self) -> float:
-        return self.prepare + self.pairwise + self.turntable + self.loop + self.graph + self.fuse
+        return (self.prepare + self.pairwise + self.turntable + self.loop + self.graph
+                + self.refine + self.fuse)
 
 
 @dataclass(frozen=True)
@@ -120,9 +127,12 @@ class AlignResult:
     """An aligned sequence.
 
     T_world_from_view: view id -> (4, 4) for the aligned views (the largest consistently
-    aligned part); T_world_chained: the same before the pose-graph optimisation;
-    pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i];
+    aligned part), after the pose graph and the joint refinement; T_world_chained: the
+    same before the pose-graph optimisation;
+    pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i], with
+    the jointly refined poses;
     loop_correction_deg: the largest rotation the optimisation applied to a view;
+    joint_correction_deg: the largest the joint refinement applied (0 when off);
     turntable_step: the step common to most pairs, None when there is none;
     rechecked: the pairs registered again from it (odometry, and the loop edge of a
     full turn);
@@ -139,6 +149,7 @@ class AlignResult:
     pose_graph_views: tuple[int, ...]
     loop_closed: bool
     loop_correction_deg: float
+    joint_correction_deg: float
     turntable_step: CommonStep | None
     rechecked: tuple[tuple[int, int], ...]
     object_size: float
@@ -181,13 +192,16 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
                     for key, result in pairs)
     warnings = _check_aligned(len(views), reports, graph, options)
     t_graph = clock.lap()
-    cloud, mesh = _fuse(views, graph.T_world_from_view, options, progress)
-    times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, clock.lap())
+    poses, joint_correction = _refine(clouds, graph, options, progress)
+    t_refine = clock.lap()
+    cloud, mesh = _fuse(views, poses, options, progress)
+    times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, t_refine, clock.lap())
     return AlignResult(
-        n_views=len(views), T_world_from_view=graph.T_world_from_view,
+        n_views=len(views), T_world_from_view=poses,
         T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
         pose_graph=graph.pose_graph, pose_graph_views=graph.views, loop_closed=loop,
-        loop_correction_deg=_correction(graph), turntable_step=step, rechecked=rechecked,
+        loop_correction_deg=_correction(graph), joint_correction_deg=joint_correction,
+        turntable_step=step, rechecked=rechecked,
         object_size=clouds[0].size,
         world=_world_name(views, graph.root, options), times=times, warnings=warnings)
 
@@ -380,6 +394,26 @@ def _optimise(views, pairs, size: float, options: AlignOptions, progress) -> Gra
     graph = optimise(range(len(views)), edges, size, options.graph, anchors)
     progress("pose graph", 1, 1, f"{len(graph.pruned)} edges pruned")
     return graph
+
+
+def _refine(clouds, graph: GraphResult, options: AlignOptions,
+            progress) -> tuple[dict[int, np.ndarray], float]:
+    """The graph's world poses refined jointly (written back into its pose graph), and
+    the largest rotation that applied to a view."""
+    if options.joint is None:
+        return graph.T_world_from_view, 0.0
+    progress("joint refinement", 0, 1, f"{len(graph.T_world_from_view)} views")
+    poses = graph.T_world_from_view
+    # Pruning may leave the root on the smaller side; any kept view can hold the frame.
+    root = graph.root if graph.root in poses else min(poses)
+    joint = refine_jointly(dict(enumerate(clouds)), poses, root, options.joint)
+    for i, view in enumerate(graph.views):
+        if view in joint.T_world_from_view:
+            graph.pose_graph.nodes[i].pose = joint.T_world_from_view[view]
+    correction = max(joint.correction_deg.values())
+    held = f", views {_ids(list(joint.held))} kept" if joint.held else ""
+    progress("joint refinement", 1, 1, f"largest correction {correction:.2f}°{held}")
+    return joint.T_world_from_view, correction
 
 
 def _report(key: tuple[int, int, EdgeKind], result: PairResult, size: float,

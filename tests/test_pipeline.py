@@ -26,7 +26,7 @@ from scanalign.pipeline import (
     check_outputs,
     write_outputs,
 )
-from scanalign.register import GLOBAL_METHOD, PoseHypothesis, RegisterOptions
+from scanalign.register import GLOBAL_METHOD, IcpOptions, IcpStage, PoseHypothesis, RegisterOptions
 from scanalign.scan import View
 from tests.register.scenes import (
     cached_turntable,
@@ -106,14 +106,14 @@ class TestAlignSequence:
         assert set(np.unique(result.cloud.view_ids)) == set(range(8))
         times = result.times
         assert times.total == pytest.approx(times.prepare + times.pairwise + times.turntable
-                                            + times.loop + times.graph + times.fuse)
+                                            + times.loop + times.graph + times.refine + times.fuse)
         assert times.pairwise > 0
 
     def test_progress_reports_every_stage(self, aligned8):
         _, calls = aligned8
         stages = [c[0] for c in calls]
         assert list(dict.fromkeys(stages)) == ["prepare", "pairwise", "loop closure",
-                                              "pose graph", "fuse"]
+                                              "pose graph", "joint refinement", "fuse"]
         last = {c[0]: c for c in calls}
         assert all(done == total for _, done, total, _ in last.values())
         assert last["pairwise"][1:3] == (7, 7)
@@ -187,6 +187,29 @@ class TestAlignSequence:
                                        pose_estimator=two_wrong)
         assert odometry_only.turntable_step is None
         assert len(odometry_only.aligned_views) < 4
+
+    def test_joint_refinement_tightens_loose_pairwise_poses(self):
+        # Pairwise ICP cut to two coarse iterations leaves the graph's views off by
+        # about half a degree to a degree; the joint refinement pulls them in.
+        views = cached_turntable(4, 90.0, 160, 128)
+        loose = RegisterOptions(icp=IcpOptions(stages=(IcpStage(0.05, 0.02, 2),)))
+        options = AlignOptions(register=loose)
+
+        def start_off(v0: View, v1: View) -> list[PoseHypothesis]:
+            return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 1.5, axis=(0, 1, 0)))]
+
+        calls = []
+        refined = align_sequence(views, options, start_off, lambda *args: calls.append(args[0]))
+        graph_only = align_sequence(views, dataclasses.replace(options, joint=None), start_off)
+        before, after = world_errors_deg(graph_only, views), world_errors_deg(refined, views)
+        assert max(before.values()) > 0.5
+        assert max(after.values()) < 0.5 * max(before.values())
+        assert graph_only.joint_correction_deg == 0.0 and graph_only.times.refine < 1e-3
+        assert refined.joint_correction_deg > 0.1
+        assert "joint refinement" in calls
+        # The exported pose graph carries the refined poses.
+        for i, view in enumerate(refined.pose_graph_views):
+            np.testing.assert_allclose(refined.pose_graph.nodes[i].pose, refined.T_world_from_view[view])
 
     def test_loop_can_be_refused(self, turntable8):
         result = align_sequence(turntable8[:4], AlignOptions(loop=False))

@@ -51,6 +51,9 @@ def align_command(
     turntable: Annotated[bool, typer.Option(
         help="Detect a step common to most pairs (a turntable) and register the pairs that "
              "disagree with it again from it.")] = True,
+    joint: Annotated[bool, typer.Option(
+        help="After the pose graph, refine each view by ICP against all the other views "
+             "at once.")] = True,
     voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
                                                 "(default: from the data).")] = None,
     color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,
@@ -67,6 +70,7 @@ def align_command(
     """Align a turntable sequence of partial scans into one fused point cloud."""
     from scanalign.fuse import FuseOptions, MeshOptions
     from scanalign.pipeline import AlignOptions, AlignOutputs, align_sequence, check_outputs, write_outputs
+    from scanalign.register import JointOptions
     from scanalign.turntable import TurntableOptions
 
     outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
@@ -78,7 +82,8 @@ def align_command(
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
                            skip_edges=skip_edges, strict=strict,
-                           turntable=TurntableOptions() if turntable else None)
+                           turntable=TurntableOptions() if turntable else None,
+                           joint=JointOptions() if joint else None)
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     write_outputs(result, views, outputs)
@@ -136,13 +141,15 @@ def _summary(result, seconds: float, outputs) -> None:
     t = result.times
     console.print(f"aligned {len(result.aligned_views)}/{result.n_views} views; loop closed: "
                   f"{'yes' if result.loop_closed else 'no'}, correction {result.loop_correction_deg:.2f}°; "
+                  f"joint refinement {result.joint_correction_deg:.2f}°; "
                   f"{len(result.cloud.points)} points")
     if result.turntable_step is not None:
         console.print(f"turntable step {rotation_angle_deg(result.turntable_step.T[:3, :3]):.1f}°; "
                       f"{len(result.rechecked)} pair(s) registered again from it")
     console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, "
                   f"turntable {t.turntable:.2f} s, loop {t.loop:.2f} s, "
-                  f"graph {t.graph:.2f} s, fuse {t.fuse:.2f} s; total {seconds:.2f} s")
+                  f"graph {t.graph:.2f} s, refine {t.refine:.2f} s, fuse {t.fuse:.2f} s; "
+                  f"total {seconds:.2f} s")
     for warning in result.warnings:
         err_console.print(f"[yellow]warning:[/] {warning}")
     console.print(f"wrote {', '.join(str(p) for p in outputs.paths())}")

@@ -130,7 +130,7 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
         sequences.append(evaluate_sequence(folder, config.weights, config.seed))
         sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True))
         sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True,
-                                           turntable_prior=True))
+                                           scanalign_stages=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
     seconds_sequences = time.perf_counter() - middle

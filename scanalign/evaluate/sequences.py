@@ -38,7 +38,8 @@ from scanalign.scan import View
 
 Progress = Callable[[str, int, int, str], None]
 CLASSICAL = "classical: FPFH + RANSAC, ICP, pose graph"
-CLASSICAL_WITH_PRIOR = "classical + turntable prior: FPFH + RANSAC, ICP, pose graph"
+CLASSICAL_WITH_STAGES = ("classical + scanalign stages: FPFH + RANSAC, ICP, pose graph, "
+                         "turntable prior, joint refinement")
 
 
 @dataclass(frozen=True)
@@ -94,13 +95,13 @@ class SequenceEvaluation:
 def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       options: AlignOptions | None = None,
                       progress: Progress | None = None,
-                      classical: bool = False, turntable_prior: bool = False) -> SequenceEvaluation:
+                      classical: bool = False, scanalign_stages: bool = False) -> SequenceEvaluation:
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
     pair, coarse-to-fine ICP, the pose graph with the loop edge (no network), without
-    scanalign's turntable prior unless `turntable_prior` (an ablation: what the prior
-    does without the network).
+    scanalign's turntable prior and joint refinement unless `scanalign_stages` (an
+    ablation: what those stages do without the network).
 
     Raises InputError naming the first data JSON without R, t, or a named weights file
     that is missing; RegistrationError when nothing aligns.
@@ -109,10 +110,11 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     check_sequence_ground_truth(sequence)
     options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     if classical:
-        # What a user would build with Open3D has no turntable prior: it is scanalign's own.
-        if not turntable_prior:
-            options = dataclasses.replace(options, turntable=None)
-        name = CLASSICAL_WITH_PRIOR if turntable_prior else CLASSICAL
+        # What a user would build with Open3D has neither the turntable prior nor the
+        # joint refinement: they are scanalign's own.
+        if not scanalign_stages:
+            options = dataclasses.replace(options, turntable=None, joint=None)
+        name = CLASSICAL_WITH_STAGES if scanalign_stages else CLASSICAL
         hypotheses, warnings = (lambda view0, view1: []), ()
     else:
         estimator, path = load_network(weights)

@@ -4,10 +4,12 @@ verdict of each pair. The only package that knows Open3D registration."""
 from scanalign.register.cloud import ScanCloud, object_size
 from scanalign.register.global_registration import fpfh_ransac
 from scanalign.register.icp import IcpResult, refine_icp
+from scanalign.register.joint import JointResult, refine_jointly
 from scanalign.register.options import (
     GlobalOptions,
     IcpOptions,
     IcpStage,
+    JointOptions,
     RegisterOptions,
     VerdictOptions,
 )
@@ -24,7 +26,7 @@ from scanalign.register.verdict import Verdict, judge, visibility_violation
 
 __all__ = [
     "GLOBAL_METHOD", "Candidate", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
-    "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud", "Verdict",
+    "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud", "Verdict",
     "VerdictOptions", "fpfh_ransac", "identity_hypothesis", "judge", "object_size",
-    "reconsider", "refine_icp", "register_pair", "visibility_violation",
+    "reconsider", "refine_icp", "refine_jointly", "register_pair", "visibility_violation",
 ]

@@ -86,6 +86,31 @@ class VerdictOptions:
 
 
 @dataclass(frozen=True)
+class JointOptions:
+    """Joint refinement of the aligned views (`joint.refine_jointly`).
+
+    rounds: passes over the views; distance and voxel: ICP's correspondence distance
+    and the clouds' voxel size, fractions of the object size (the finest pairwise ICP
+    level's scale: this stage polishes, it does not search); iterations: per view and
+    round; spacing_factor: the distance is never below this many point spacings;
+    max_correction_deg and max_correction_shift (fraction of the size): a round that
+    would move a view further from its given pose leaves it where it was, since a
+    polish that moves that far has slid to another fit rather than tightened this one.
+    """
+
+    rounds: int = 3
+    distance: float = 0.005
+    voxel: float = 0.0035
+    iterations: int = 30
+    # Half a spacing, not pairwise ICP's two: from a close start a point's partner is
+    # that near, and a wider reach let far points pull views off on the benchmark
+    # (4 x 90 degrees at 160x128: 0.17 -> 1.18 degrees on one sequence, 0.17 -> 0.15 at 0.5).
+    spacing_factor: float = 0.5
+    max_correction_deg: float = 2.0
+    max_correction_shift: float = 0.02
+
+
+@dataclass(frozen=True)
 class RegisterOptions:
     """Everything `register_pair` needs; `fallback` runs FPFH + RANSAC on a failed pair."""
 

@@ -74,6 +74,14 @@ def test_the_refined_pose_starts_icp_when_asked_for(sequence, tmp_path, tiny_wei
                                                            "turntable-fixed", "chain"}
 
 
+def test_joint_refinement_can_be_turned_off(sequence, tmp_path):
+    on = _align(sequence, "-o", tmp_path / "on.ply", "--pose", "none")
+    off = _align(sequence, "-o", tmp_path / "off.ply", "--pose", "none", "--no-joint")
+    assert on.exit_code == 0 and off.exit_code == 0, on.output + off.output
+    assert "joint refinement 0.00°" in off.output
+    assert "joint refinement 0.00°" not in on.output
+
+
 def _expect_refusal(result, message, tmp_path):
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output

@@ -70,19 +70,19 @@ def test_a_sequence_that_does_not_align_is_a_counted_failure(turntable, monkeypa
     assert sequences_table([failed]).rows[0][2] == f"0/{failed.n_views}"
 
 
-def test_the_classical_pipeline_runs_without_the_turntable_prior_unless_asked(turntable,
-                                                                              monkeypatch):
+def test_the_classical_pipeline_runs_without_scanalign_stages_unless_asked(turntable, monkeypatch):
     import scanalign.evaluate.sequences as sequences
     from scanalign.errors import RegistrationError
 
     seen = []
 
     def record_options(views, options, *args):
-        seen.append(options.turntable)
+        seen.append((options.turntable, options.joint))
         raise RegistrationError("stop here")
 
     monkeypatch.setattr(sequences, "align_sequence", record_options)
     plain = sequences.evaluate_sequence(turntable, classical=True)
-    ablation = sequences.evaluate_sequence(turntable, classical=True, turntable_prior=True)
-    assert seen[0] is None and seen[1] is not None
+    ablation = sequences.evaluate_sequence(turntable, classical=True, scanalign_stages=True)
+    assert seen[0] == (None, None)
+    assert None not in seen[1]
     assert plain.estimator != ablation.estimator
