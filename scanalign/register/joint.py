@@ -56,6 +56,7 @@ def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[i
     given = {k: np.asarray(T_world_from_view[k], np.float64) for k in ids}
     poses, held = dict(given), set()
     for _ in range(options.rounds):
+        turned = 0.0
         for k in ids:
             if k == root:
                 continue
@@ -63,8 +64,11 @@ def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[i
             # Held at once, not undone at the end: the other views then fit this pose.
             if _moved_too_far(given[k], refined, levels[k], size, options):
                 held.add(k)
-            else:
-                poses[k] = refined
+                continue
+            turned = max(turned, rotation_angle_deg(poses[k][:3, :3].T @ refined[:3, :3]))
+            poses[k] = refined
+        if turned < options.converged_deg:
+            break
     corrections = {k: rotation_angle_deg(given[k][:3, :3].T @ poses[k][:3, :3]) for k in ids}
     return JointResult(poses, corrections, tuple(sorted(held)))
 

@@ -89,18 +89,23 @@ class VerdictOptions:
 class JointOptions:
     """Joint refinement of the aligned views (`joint.refine_jointly`).
 
-    rounds: passes over the views; distance and voxel: ICP's correspondence distance
-    and the clouds' voxel size, fractions of the object size (the finest pairwise ICP
-    level's scale: this stage polishes, it does not search); iterations: per view and
-    round; spacing_factor: the distance is never below this many point spacings;
-    max_correction_deg and max_correction_shift (fraction of the size): a round that
+    rounds: passes over the views at most; converged_deg: a pass that turns no view by
+    more than this is the last; distance: ICP's correspondence distance, a fraction of
+    the object size (the finest pairwise ICP level's: this stage polishes, it does not
+    search); voxel: the clouds' voxel size, a fraction of the size (below a pixel's
+    spacing at 160x128, which keeps every point; at 640x480 it keeps about 15 000 of a
+    view's points, and the stage takes a third of the time it takes on all of them);
+    iterations: per view and pass; spacing_factor: the distance is never below this
+    many point spacings; max_correction_deg and max_correction_shift (fraction of the
+    size): a pass that
     would move a view further from its given pose leaves it where it was, since a
     polish that moves that far has slid to another fit rather than tightened this one.
     """
 
     rounds: int = 3
+    converged_deg: float = 0.01
     distance: float = 0.005
-    voxel: float = 0.0035
+    voxel: float = 0.007
     iterations: int = 30
     # Half a spacing, not pairwise ICP's two: from a close start a point's partner is
     # that near, and a wider reach let far points pull views off on the benchmark
