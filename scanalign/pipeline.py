@@ -192,7 +192,10 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
                     for key, result in pairs)
     warnings = _check_aligned(len(views), reports, graph, options)
     t_graph = clock.lap()
-    poses, joint_correction = _refine(clouds, graph, options, progress)
+    poses, joint_correction, held = _refine(clouds, graph, options, progress)
+    if held:
+        warnings += (f"views {_ids(held)}: the joint refinement would have moved them more "
+                     "than its limit; they keep their pose-graph poses",)
     t_refine = clock.lap()
     cloud, mesh = _fuse(views, poses, options, progress)
     times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, t_refine, clock.lap())
@@ -397,11 +400,11 @@ def _optimise(views, pairs, size: float, options: AlignOptions, progress) -> Gra
 
 
 def _refine(clouds, graph: GraphResult, options: AlignOptions,
-            progress) -> tuple[dict[int, np.ndarray], float]:
-    """The graph's world poses refined jointly (written back into its pose graph), and
-    the largest rotation that applied to a view."""
+            progress) -> tuple[dict[int, np.ndarray], float, list[int]]:
+    """The graph's world poses refined jointly (written back into its pose graph), the
+    largest rotation that applied to a view, and the views it held back."""
     if options.joint is None:
-        return graph.T_world_from_view, 0.0
+        return graph.T_world_from_view, 0.0, []
     progress("joint refinement", 0, 1, f"{len(graph.T_world_from_view)} views")
     poses = graph.T_world_from_view
     # Pruning may leave the root on the smaller side; any kept view can hold the frame.
@@ -413,7 +416,7 @@ def _refine(clouds, graph: GraphResult, options: AlignOptions,
     correction = max(joint.correction_deg.values())
     held = f", views {_ids(list(joint.held))} kept" if joint.held else ""
     progress("joint refinement", 1, 1, f"largest correction {correction:.2f}°{held}")
-    return joint.T_world_from_view, correction
+    return joint.T_world_from_view, correction, list(joint.held)
 
 
 def _report(key: tuple[int, int, EdgeKind], result: PairResult, size: float,

@@ -26,7 +26,14 @@ from scanalign.pipeline import (
     check_outputs,
     write_outputs,
 )
-from scanalign.register import GLOBAL_METHOD, IcpOptions, IcpStage, PoseHypothesis, RegisterOptions
+from scanalign.register import (
+    GLOBAL_METHOD,
+    IcpOptions,
+    IcpStage,
+    JointOptions,
+    PoseHypothesis,
+    RegisterOptions,
+)
 from scanalign.scan import View
 from tests.register.scenes import (
     cached_turntable,
@@ -210,6 +217,12 @@ class TestAlignSequence:
         # The exported pose graph carries the refined poses.
         for i, view in enumerate(refined.pose_graph_views):
             np.testing.assert_allclose(refined.pose_graph.nodes[i].pose, refined.T_world_from_view[view])
+        assert refined.warnings == ()
+        # A limit below the correction holds the views back, and says so.
+        tight = dataclasses.replace(options, joint=JointOptions(max_correction_deg=0.01))
+        held = align_sequence(views, tight, start_off)
+        assert held.joint_correction_deg == 0.0
+        assert any("joint refinement would have moved them" in w for w in held.warnings)
 
     def test_loop_can_be_refused(self, turntable8):
         result = align_sequence(turntable8[:4], AlignOptions(loop=False))
