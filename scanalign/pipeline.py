@@ -35,6 +35,7 @@ from scanalign.io.pointcloud import write_mesh, write_point_cloud, write_pose_gr
 from scanalign.preview import preview_image
 from scanalign.register import (
     JointOptions,
+    JointResult,
     PairResult,
     PoseHypothesis,
     RegisterOptions,
@@ -113,13 +114,13 @@ class StageTimes:
     turntable: float = 0.0
     loop: float = 0.0
     graph: float = 0.0
-    refine: float = 0.0
+    joint: float = 0.0
     fuse: float = 0.0
 
     @property
     def total(self) -> float:
         return (self.prepare + self.pairwise + self.turntable + self.loop + self.graph
-                + self.refine + self.fuse)
+                + self.joint + self.fuse)
 
 
 @dataclass(frozen=True)
@@ -129,10 +130,10 @@ class AlignResult:
     T_world_from_view: view id -> (4, 4) for the aligned views (the largest consistently
     aligned part), after the pose graph and the joint refinement; T_world_chained: the
     same before the pose-graph optimisation;
-    pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i], with
-    the jointly refined poses;
+    pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i]; the
+    aligned views' nodes carry their final poses;
     loop_correction_deg: the largest rotation the optimisation applied to a view;
-    joint_correction_deg: the largest the joint refinement applied (0 when off);
+    joint: what the joint refinement moved and held (None when off);
     turntable_step: the step common to most pairs, None when there is none;
     rechecked: the pairs registered again from it (odometry, and the loop edge of a
     full turn);
@@ -149,7 +150,7 @@ class AlignResult:
     pose_graph_views: tuple[int, ...]
     loop_closed: bool
     loop_correction_deg: float
-    joint_correction_deg: float
+    joint: JointResult | None
     turntable_step: CommonStep | None
     rechecked: tuple[tuple[int, int], ...]
     object_size: float
@@ -192,19 +193,18 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
                     for key, result in pairs)
     warnings = _check_aligned(len(views), reports, graph, options)
     t_graph = clock.lap()
-    poses, joint_correction, held = _refine(clouds, graph, options, progress)
-    if held:
-        warnings += (f"views {_ids(held)}: the joint refinement would have moved them more "
-                     "than its limit; they keep their pose-graph poses",)
-    t_refine = clock.lap()
+    joint = _refine(clouds, graph, options, progress)
+    poses = joint.T_world_from_view if joint is not None else graph.T_world_from_view
+    _write_back(graph, poses)
+    warnings += _joint_warnings(joint)
+    t_joint = clock.lap()
     cloud, mesh = _fuse(views, poses, options, progress)
-    times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, t_refine, clock.lap())
+    times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, t_joint, clock.lap())
     return AlignResult(
         n_views=len(views), T_world_from_view=poses,
         T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
         pose_graph=graph.pose_graph, pose_graph_views=graph.views, loop_closed=loop,
-        loop_correction_deg=_correction(graph), joint_correction_deg=joint_correction,
-        turntable_step=step, rechecked=rechecked,
+        loop_correction_deg=_correction(graph), joint=joint, turntable_step=step, rechecked=rechecked,
         object_size=clouds[0].size,
         world=_world_name(views, graph.root, options), times=times, warnings=warnings)
 
@@ -399,24 +399,31 @@ def _optimise(views, pairs, size: float, options: AlignOptions, progress) -> Gra
     return graph
 
 
-def _refine(clouds, graph: GraphResult, options: AlignOptions,
-            progress) -> tuple[dict[int, np.ndarray], float, list[int]]:
-    """The graph's world poses refined jointly (written back into its pose graph), the
-    largest rotation that applied to a view, and the views it held back."""
+def _refine(clouds, graph: GraphResult, options: AlignOptions, progress) -> JointResult | None:
+    """The graph's world poses refined jointly (None when options.joint is off)."""
     if options.joint is None:
-        return graph.T_world_from_view, 0.0, []
-    progress("joint refinement", 0, 1, f"{len(graph.T_world_from_view)} views")
+        return None
     poses = graph.T_world_from_view
+    progress("joint refinement", 0, 1, f"{len(poses)} views")
     # Pruning may leave the root on the smaller side; any kept view can hold the frame.
     root = graph.root if graph.root in poses else min(poses)
     joint = refine_jointly(dict(enumerate(clouds)), poses, root, options.joint)
+    progress("joint refinement", 1, 1, f"largest turn {max(joint.turn_deg.values()):.2f}°")
+    return joint
+
+
+def _write_back(graph: GraphResult, T_world_from_view: dict[int, np.ndarray]) -> None:
+    """Put the final poses into the graph's nodes, so an exported graph matches them."""
     for i, view in enumerate(graph.views):
-        if view in joint.T_world_from_view:
-            graph.pose_graph.nodes[i].pose = joint.T_world_from_view[view]
-    correction = max(joint.correction_deg.values())
-    held = f", views {_ids(list(joint.held))} kept" if joint.held else ""
-    progress("joint refinement", 1, 1, f"largest correction {correction:.2f}°{held}")
-    return joint.T_world_from_view, correction, list(joint.held)
+        if view in T_world_from_view:
+            graph.pose_graph.nodes[i].pose = T_world_from_view[view]
+
+
+def _joint_warnings(joint: JointResult | None) -> tuple[str, ...]:
+    if joint is None or not joint.held:
+        return ()
+    return (f"views {_ids(list(joint.held))}: the joint refinement would have moved them "
+            "beyond its limits; they keep their pose-graph poses",)
 
 
 def _report(key: tuple[int, int, EdgeKind], result: PairResult, size: float,

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from scanalign.errors import InputError, RegistrationError
-from scanalign.fuse import MeshOptions
+from scanalign.fuse import FuseOptions, MeshOptions, fuse_views
 from scanalign.geometry.transforms import (
     invert,
     make_transform,
@@ -113,7 +113,7 @@ class TestAlignSequence:
         assert set(np.unique(result.cloud.view_ids)) == set(range(8))
         times = result.times
         assert times.total == pytest.approx(times.prepare + times.pairwise + times.turntable
-                                            + times.loop + times.graph + times.refine + times.fuse)
+                                            + times.loop + times.graph + times.joint + times.fuse)
         assert times.pairwise > 0
 
     def test_progress_reports_every_stage(self, aligned8):
@@ -211,17 +211,20 @@ class TestAlignSequence:
         before, after = world_errors_deg(graph_only, views), world_errors_deg(refined, views)
         assert max(before.values()) > 0.5
         assert max(after.values()) < 0.5 * max(before.values())
-        assert graph_only.joint_correction_deg == 0.0 and graph_only.times.refine < 1e-3
-        assert refined.joint_correction_deg > 0.1
+        assert graph_only.joint is None and graph_only.times.joint < 1e-3
+        assert max(refined.joint.turn_deg.values()) > 0.1
         assert "joint refinement" in calls
-        # The exported pose graph carries the refined poses.
+        # The fused cloud and the exported pose graph carry the refined poses.
+        ids = list(range(4))
+        fused = fuse_views(list(views), [refined.T_world_from_view[k] for k in ids], FuseOptions(), ids)
+        np.testing.assert_array_equal(fused.points, refined.cloud.points)
         for i, view in enumerate(refined.pose_graph_views):
             np.testing.assert_allclose(refined.pose_graph.nodes[i].pose, refined.T_world_from_view[view])
         assert refined.warnings == ()
         # A limit below the correction holds the views back, and says so.
         tight = dataclasses.replace(options, joint=JointOptions(max_correction_deg=0.01))
         held = align_sequence(views, tight, start_off)
-        assert held.joint_correction_deg == 0.0
+        assert held.joint.held == (1, 2, 3) and max(held.joint.turn_deg.values()) == 0.0
         assert any("joint refinement would have moved them" in w for w in held.warnings)
 
     def test_loop_can_be_refused(self, turntable8):

@@ -1,4 +1,5 @@
-"""`scanalign align SCANS -o cloud.ply`: network poses -> ICP -> pose graph -> fused PLY."""
+"""`scanalign align SCANS -o cloud.ply`: network poses -> ICP -> pose graph -> joint refinement
+-> fused PLY."""
 
 from __future__ import annotations
 
@@ -129,6 +130,13 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
     return lambda view0, view1: estimator.hypotheses(view0, view1, methods)
 
 
+def _joint_summary(joint) -> str:
+    if joint is None:
+        return "off"
+    return (f"largest turn {max(joint.turn_deg.values()):.2f}°, "
+            f"shift {100 * max(joint.shift.values()):.2f} %")
+
+
 def _summary(result, seconds: float, outputs) -> None:
     table = Table("pair", "kind", "method", "step °", "fitness", "rmse %", "verdict", title="pairs")
     for p in result.pairs:
@@ -141,14 +149,14 @@ def _summary(result, seconds: float, outputs) -> None:
     t = result.times
     console.print(f"aligned {len(result.aligned_views)}/{result.n_views} views; loop closed: "
                   f"{'yes' if result.loop_closed else 'no'}, correction {result.loop_correction_deg:.2f}°; "
-                  f"joint refinement {result.joint_correction_deg:.2f}°; "
-                  f"{len(result.cloud.points)} points")
+                  f"joint refinement {_joint_summary(result.joint)}; "
+                  f"{len(result.cloud.points)} points", soft_wrap=True)
     if result.turntable_step is not None:
         console.print(f"turntable step {rotation_angle_deg(result.turntable_step.T[:3, :3]):.1f}°; "
                       f"{len(result.rechecked)} pair(s) registered again from it")
     console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, "
                   f"turntable {t.turntable:.2f} s, loop {t.loop:.2f} s, "
-                  f"graph {t.graph:.2f} s, refine {t.refine:.2f} s, fuse {t.fuse:.2f} s; "
+                  f"graph {t.graph:.2f} s, joint {t.joint:.2f} s, fuse {t.fuse:.2f} s; "
                   f"total {seconds:.2f} s")
     for warning in result.warnings:
         err_console.print(f"[yellow]warning:[/] {warning}")

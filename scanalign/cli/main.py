@@ -28,7 +28,7 @@ def main(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                  help="Print the version and exit."),
 ) -> None:
-    """scanalign: pairwise network poses -> ICP -> pose graph -> fused PLY."""
+    """scanalign: pairwise network poses -> ICP -> pose graph -> joint refinement -> fused PLY."""
 
 
 app.command("info")(info.info_command)

@@ -1,5 +1,6 @@
-"""Pairwise registration: ICP refinement of pose hypotheses, FPFH + RANSAC fallback and the
-verdict of each pair. The only package that knows Open3D registration."""
+"""Registration: ICP refinement of pose hypotheses, FPFH + RANSAC fallback and the
+verdict of each pair, and the joint refinement of all aligned views. The only package
+that knows Open3D registration."""
 
 from scanalign.register.cloud import ScanCloud, object_size
 from scanalign.register.global_registration import fpfh_ransac

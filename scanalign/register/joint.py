@@ -1,11 +1,10 @@
-"""Joint refinement: each aligned view registered again against all the other views at once.
+"""Joint refinement: each aligned view registered again against the other views at once.
 
 Pairwise ICP on a pair that overlaps little (90-degree turntable steps) can slide along
 the surface and settle a degree or more off with a good fitness; the pose graph then
-spreads that error over the loop instead of removing it. Against the union of every
-other view, a view is held by both of its neighbours at the same time, which pins the
-slide (on the 4 x 90 degree benchmark animal: views 0.70 -> 0.08 degrees RMS, fused
-cloud 0.55 -> 0.06 % of the size from the mesh).
+spreads that error over the loop instead of removing it. Against the union of the views
+that look at the same side of the object, a view is held by both of its neighbours at
+the same time, which pins the slide.
 
 The views are visited in turn (Gauss-Seidel: a view meets the others' latest poses);
 the root view stays where it is, so the world frame does not move.
@@ -24,75 +23,106 @@ from scanalign.register.cloud import ScanCloud
 from scanalign.register.options import JointOptions
 
 _reg = o3d.pipelines.registration
+MIN_POINTS = 3  # fewer points fix no pose
 
 
 @dataclass(frozen=True)
 class JointResult:
-    """T_world_from_view: view id -> (4, 4) after refinement (same views as given);
-    correction_deg: view id -> rotation between its given and refined pose;
-    held: views that a round would have moved too far from their given pose; such a
-    round leaves the view where it was."""
+    """T_world_from_view: view id -> (4, 4) after refinement (the views given);
+    turn_deg and shift: view id -> the rotation (degrees) and the move of the view's
+    centre (fraction of the object size) from its given pose to its refined one;
+    held: views a pass would have moved beyond the limits, which keep their given pose."""
 
     T_world_from_view: dict[int, np.ndarray]
-    correction_deg: dict[int, float]
+    turn_deg: dict[int, float]
+    shift: dict[int, float]
     held: tuple[int, ...]
 
 
 def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[int, np.ndarray],
                    root: int, options: JointOptions | None = None) -> JointResult:
     """Refine every view's T_world_from_view (4, 4) but the root's by point-to-plane ICP
-    of its cloud against the union of the other views' clouds in the world frame.
+    of its cloud against the union of its neighbours' clouds in the world frame (the
+    views whose optical axes lie within options.neighbour_angle_deg of its own).
 
     clouds: view id -> its ScanCloud (camera frame), for at least the views posed.
+    Raises ValueError for a root without a pose, a posed view without a cloud, or a
+    pose that is not (4, 4).
     """
     options = options or JointOptions()
-    if root not in T_world_from_view:
-        raise ValueError(f"root view {root} has no pose among views {sorted(T_world_from_view)}")
+    _check(clouds, T_world_from_view, root)
     ids = sorted(T_world_from_view)
     size = max(clouds[k].size for k in ids)
     spacing = max(clouds[k].spacing for k in ids)
     distance = max(options.distance * size, options.spacing_factor * spacing)
-    levels = {k: clouds[k].at(options.voxel * size) for k in ids}
+    downsampled = {k: clouds[k].at(options.voxel * size) for k in ids}
     given = {k: np.asarray(T_world_from_view[k], np.float64) for k in ids}
     poses, held = dict(given), set()
     for _ in range(options.rounds):
-        turned = 0.0
+        moved = False
         for k in ids:
-            if k == root:
+            if k == root or k in held:
                 continue
-            refined = _refine_view(k, levels, poses, distance, options)
-            # Held at once, not undone at the end: the other views then fit this pose.
-            if _moved_too_far(given[k], refined, levels[k], size, options):
+            neighbours = _neighbours(k, poses, options.neighbour_angle_deg)
+            refined = _refine_view(downsampled, k, neighbours, poses, distance, options)
+            turn, shift = _motion(given[k], refined, downsampled[k], size)
+            if turn > options.max_correction_deg or shift > options.max_correction_shift:
+                # A polish that moves this far has slid to another fit: the view keeps
+                # its given pose from now on, and the others fit that.
                 held.add(k)
+                poses[k] = given[k]
                 continue
-            turned = max(turned, rotation_angle_deg(poses[k][:3, :3].T @ refined[:3, :3]))
+            step_turn, step_shift = _motion(poses[k], refined, downsampled[k], size)
+            moved |= step_turn > options.converged_deg or step_shift > options.converged_shift
             poses[k] = refined
-        if turned < options.converged_deg:
+        if not moved:
             break
-    corrections = {k: rotation_angle_deg(given[k][:3, :3].T @ poses[k][:3, :3]) for k in ids}
-    return JointResult(poses, corrections, tuple(sorted(held)))
+    motion = {k: _motion(given[k], poses[k], downsampled[k], size) for k in ids}
+    return JointResult(poses, {k: m[0] for k, m in motion.items()},
+                       {k: m[1] for k, m in motion.items()}, tuple(sorted(held)))
 
 
-def _refine_view(k: int, levels: Mapping[int, o3d.geometry.PointCloud],
-                 poses: Mapping[int, np.ndarray], distance: float,
+def _check(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[int, np.ndarray],
+           root: int) -> None:
+    if root not in T_world_from_view:
+        raise ValueError(f"root view {root} has no pose among views {sorted(T_world_from_view)}")
+    missing = sorted(set(T_world_from_view) - set(clouds))
+    if missing:
+        raise ValueError(f"views {missing} have a pose but no cloud")
+    for k, T in T_world_from_view.items():
+        if np.shape(T) != (4, 4):
+            raise ValueError(f"view {k}: T_world_from_view has shape {np.shape(T)}, not (4, 4)")
+
+
+def _neighbours(k: int, T_world_from_view: Mapping[int, np.ndarray], max_angle_deg: float) -> list[int]:
+    """The views other than k whose optical axis (camera +z, world frame) lies within
+    max_angle_deg of view k's: the ones that see the same side of the object."""
+    axis = T_world_from_view[k][:3, 2]
+    cos_limit = np.cos(np.radians(max_angle_deg))
+    return [j for j, T in T_world_from_view.items() if j != k and T[:3, 2] @ axis >= cos_limit]
+
+
+def _refine_view(downsampled: Mapping[int, o3d.geometry.PointCloud], k: int, neighbours: list[int],
+                 T_world_from_view: Mapping[int, np.ndarray], distance: float,
                  options: JointOptions) -> np.ndarray:
-    """View k's T_world_from_view after ICP against the other views (world frame)."""
+    """View k's T_world_from_view (4, 4) after ICP against its neighbours (world frame);
+    its current pose when it or they have too few points to fix one."""
     others = o3d.geometry.PointCloud()
-    for j, level in levels.items():
-        if j != k:
-            others += o3d.geometry.PointCloud(level).transform(poses[j])
+    for j in neighbours:
+        others += o3d.geometry.PointCloud(downsampled[j]).transform(T_world_from_view[j])
+    if len(others.points) < MIN_POINTS or len(downsampled[k].points) < MIN_POINTS:
+        return T_world_from_view[k]
     criteria = _reg.ICPConvergenceCriteria(1e-7, 1e-7, options.iterations)
-    result = _reg.registration_icp(levels[k], others, distance, poses[k],
+    result = _reg.registration_icp(downsampled[k], others, distance, T_world_from_view[k],
                                    _reg.TransformationEstimationPointToPlane(), criteria)
     return np.array(result.transformation)
 
 
-def _moved_too_far(T_before: np.ndarray, T_after: np.ndarray, level: o3d.geometry.PointCloud,
-                   size: float, options: JointOptions) -> bool:
-    """Whether the refinement turned the view by more than max_correction_deg or moved
-    its centre (the mean of its points) by more than max_correction_shift."""
+def _motion(T_before: np.ndarray, T_after: np.ndarray, cloud: o3d.geometry.PointCloud,
+            size: float) -> tuple[float, float]:
+    """(rotation in degrees, move of the cloud's centre as a fraction of `size`) from
+    T_before (4, 4) to T_after (4, 4), both world-from-view."""
     turn = rotation_angle_deg(T_before[:3, :3].T @ T_after[:3, :3])
-    centre = np.append(np.asarray(level.points).mean(axis=0), 1.0)
-    shift = np.linalg.norm((T_after @ centre - T_before @ centre)[:3])
-    return turn > options.max_correction_deg or shift > options.max_correction_shift * size
-
+    points = np.asarray(cloud.points)
+    centre = np.append(points.mean(axis=0) if len(points) else np.zeros(3), 1.0)
+    return turn, float(np.linalg.norm((T_after @ centre - T_before @ centre)[:3])) / size

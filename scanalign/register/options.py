@@ -1,4 +1,4 @@
-"""Hyperparameters of pairwise registration, all relative to the object's size.
+"""Hyperparameters of registration (pairwise and joint), all relative to the object's size.
 
 Every length here is a fraction of the object size (the bounding-box diagonal of the
 views' points, see `cloud.object_size`), so one setting fits a 5 cm figurine and a
@@ -89,28 +89,34 @@ class VerdictOptions:
 class JointOptions:
     """Joint refinement of the aligned views (`joint.refine_jointly`).
 
-    rounds: passes over the views at most; converged_deg: a pass that turns no view by
-    more than this is the last; distance: ICP's correspondence distance, a fraction of
-    the object size (the finest pairwise ICP level's: this stage polishes, it does not
-    search); voxel: the clouds' voxel size, a fraction of the size (below a pixel's
-    spacing at 160x128, which keeps every point; at 640x480 it keeps about 15 000 of a
-    view's points, and the stage takes a third of the time it takes on all of them);
-    iterations: per view and pass; spacing_factor: the distance is never below this
-    many point spacings; max_correction_deg and max_correction_shift (fraction of the
-    size): a pass that
-    would move a view further from its given pose leaves it where it was, since a
-    polish that moves that far has slid to another fit rather than tightened this one.
+    rounds: passes over the views at most; converged_deg and converged_shift (fraction
+    of the size): a pass that moves no view further is the last.
+    distance: ICP's correspondence distance, a fraction of the size (the finest pairwise
+    ICP level's: this stage polishes, it does not search); spacing_factor: the distance
+    is never below this many point spacings.
+    voxel: the clouds' voxel size, a fraction of the size (below a pixel's spacing at
+    160x128, which keeps every point; at 640x480 it keeps about 15 000 of a view's
+    points, and the stage takes a third of the time it takes on all of them);
+    iterations: ICP iterations per view and pass.
+    neighbour_angle_deg: a view is fitted to the views whose optical axes lie within
+    this angle of its own; those further round see the object's other side, whose
+    points would pull it wherever a part is thinner than the distance.
+    max_correction_deg and max_correction_shift (fraction of the size): a view that a
+    pass would move further from its given pose keeps that pose, since a polish that
+    moves that far has slid to another fit rather than tightened this one.
     """
 
     rounds: int = 3
     converged_deg: float = 0.01
+    converged_shift: float = 0.0001
     distance: float = 0.005
-    voxel: float = 0.007
-    iterations: int = 30
     # Half a spacing, not pairwise ICP's two: from a close start a point's partner is
     # that near, and a wider reach let far points pull views off on the benchmark
     # (4 x 90 degrees at 160x128: 0.17 -> 1.18 degrees on one sequence, 0.17 -> 0.15 at 0.5).
     spacing_factor: float = 0.5
+    voxel: float = 0.007
+    iterations: int = 30
+    neighbour_angle_deg: float = 100.0
     max_correction_deg: float = 2.0
     max_correction_shift: float = 0.02
 

@@ -75,11 +75,16 @@ def test_the_refined_pose_starts_icp_when_asked_for(sequence, tmp_path, tiny_wei
 
 
 def test_joint_refinement_can_be_turned_off(sequence, tmp_path):
-    on = _align(sequence, "-o", tmp_path / "on.ply", "--pose", "none")
-    off = _align(sequence, "-o", tmp_path / "off.ply", "--pose", "none", "--no-joint")
-    assert on.exit_code == 0 and off.exit_code == 0, on.output + off.output
-    assert "joint refinement 0.00°" in off.output
-    assert "joint refinement 0.00°" not in on.output
+    runs = {}
+    for name, flag in (("on", "--joint"), ("off", "--no-joint")):
+        result = _align(sequence, "-o", tmp_path / f"{name}.ply", "--pose", "none", flag,
+                        "--poses", tmp_path / f"{name}.json")
+        assert result.exit_code == 0, result.output
+        views = json.loads((tmp_path / f"{name}.json").read_text())["views"]
+        runs[name] = (result.output, np.array([v["T_world_from_view"] for v in views]))
+    assert "joint refinement off" in runs["off"][0]
+    assert "joint refinement largest turn" in runs["on"][0]
+    assert np.abs(runs["on"][1] - runs["off"][1]).max() > 1e-6
 
 
 def _expect_refusal(result, message, tmp_path):
