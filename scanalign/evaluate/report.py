@@ -119,9 +119,9 @@ def sequence_tables(evaluation: SequenceEvaluation) -> list[Table]:
             ("ATE translation RMSE (% size)", fmt(e.trajectory.translation_rmse_pct, 3)),
             ("chained ATE rotation RMSE (deg)", fmt(e.trajectory_chained.rotation_rmse_deg, 3)),
             ("chained ATE translation RMSE (% size)", fmt(e.trajectory_chained.translation_rmse_pct, 3))]
-    for label, drift in (("before", e.drift.before), ("after", e.drift.after)):
-        rows += [(f"loop drift {label} pose graph, RRE (deg)", fmt(drift and drift.rre_deg, 3)),
-                 (f"loop drift {label} pose graph, AE (% size)", fmt(drift and drift.ae_pct, 3))]
+    for label, drift in (("chained", e.drift.before), ("final", e.drift.after)):
+        rows += [(f"loop drift {label}, RRE (deg)", fmt(drift and drift.rre_deg, 3)),
+                 (f"loop drift {label}, AE (% size)", fmt(drift and drift.ae_pct, 3))]
     if e.surface is not None:
         s = e.surface
         rows += [("cloud-to-mesh median (% size)", fmt(s.median_pct, 3)),

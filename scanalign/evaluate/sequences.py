@@ -59,8 +59,9 @@ class SequencePair:
 @dataclass(frozen=True)
 class LoopDrift:
     """The pose of the last view relative to view 0 (the loop the turntable closes), as
-    the chained odometry gives it (before the pose graph) and after the optimisation;
-    None where that part of the result lacks one of the two views."""
+    the chained odometry gives it (before the pose graph) and as `align` ends (after the
+    pose graph and the joint refinement); None where that part of the result lacks one
+    of the two views."""
 
     before: PoseErrors | None
     after: PoseErrors | None
@@ -70,7 +71,7 @@ class LoopDrift:
 class SequenceEvaluation:
     """`align` on one sequence against its ground truth.
 
-    estimator: what gave the pose hypotheses; trajectory: ATE of the optimised poses,
+    estimator: what gave the pose hypotheses; trajectory: ATE of the final poses,
     trajectory_chained: of the chained odometry; surface: the fused cloud against
     object.ply (None without it); object_size and every length in scene units;
     seconds: the time `align` took.
