@@ -67,7 +67,7 @@ class AlignOptions:
     is view 0's ground-truth frame when it has R, t (else its camera frame);
     mesh: also build a Poisson mesh with these options; turntable: detect a step common
     to most pairs and register the pairs that disagree with it again from it (None: off);
-    joint: after the pose graph, refine each aligned view against all the others at
+    joint: after the pose graph, refine each aligned view against all its neighbours at
     once (None: off).
     """
 

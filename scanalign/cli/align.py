@@ -53,8 +53,8 @@ def align_command(
         help="Detect a step common to most pairs (a turntable) and register the pairs that "
              "disagree with it again from it.")] = True,
     joint: Annotated[bool, typer.Option(
-        help="After the pose graph, refine each view by ICP against all the other views "
-             "at once.")] = True,
+        help="After the pose graph, refine each view by ICP against all its neighbours at "
+             "once (the views within 100 degrees of its view direction).")] = True,
     voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
                                                 "(default: from the data).")] = None,
     color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,
