@@ -96,7 +96,7 @@ class JointOptions:
     is never below this many point spacings.
     voxel: the clouds' voxel size, a fraction of the size (below a pixel's spacing at
     160x128, which keeps every point; at 640x480 it keeps about 15 000 of a view's
-    points, and the stage takes a third of the time it takes on all of them);
+    points, and the stage took a third of its time at half this voxel);
     iterations: ICP iterations per view and pass.
     neighbour_angle_deg: a view is fitted to the views whose optical axes lie within
     this angle of its own; those further round see the object's other side, whose
