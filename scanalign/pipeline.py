@@ -408,7 +408,7 @@ def _refine(clouds, graph: GraphResult, options: AlignOptions, progress) -> Join
     # Pruning may leave the root on the smaller side; any kept view can hold the frame.
     root = graph.root if graph.root in poses else min(poses)
     joint = refine_jointly(dict(enumerate(clouds)), poses, root, options.joint)
-    progress("joint refinement", 1, 1, f"largest turn {max(joint.turn_deg.values()):.2f}°")
+    progress("joint refinement", 1, 1, f"largest turn {joint.largest_turn_deg:.2f}°")
     return joint
 
 

@@ -212,7 +212,7 @@ class TestAlignSequence:
         assert max(before.values()) > 0.5
         assert max(after.values()) < 0.5 * max(before.values())
         assert graph_only.joint is None and graph_only.times.joint < 1e-3
-        assert max(refined.joint.turn_deg.values()) > 0.1
+        assert refined.joint.largest_turn_deg > 0.1
         assert "joint refinement" in calls
         # The fused cloud and the exported pose graph carry the refined poses.
         ids = list(range(4))
@@ -224,7 +224,7 @@ class TestAlignSequence:
         # A limit below the correction holds the views back, and says so.
         tight = dataclasses.replace(options, joint=JointOptions(max_correction_deg=0.01))
         held = align_sequence(views, tight, start_off)
-        assert held.joint.held == (1, 2, 3) and max(held.joint.turn_deg.values()) == 0.0
+        assert held.joint.held == (1, 2, 3) and held.joint.largest_turn_deg == 0.0
         assert any("joint refinement would have moved them" in w for w in held.warnings)
 
     def test_loop_can_be_refused(self, turntable8):

@@ -133,8 +133,7 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
 def _joint_summary(joint) -> str:
     if joint is None:
         return "off"
-    return (f"largest turn {max(joint.turn_deg.values()):.2f}°, "
-            f"shift {100 * max(joint.shift.values()):.2f} %")
+    return f"largest turn {joint.largest_turn_deg:.2f}°, shift {100 * joint.largest_shift:.2f} %"
 
 
 def _summary(result, seconds: float, outputs) -> None:

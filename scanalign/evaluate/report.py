@@ -179,6 +179,11 @@ def view_errors_deg(evaluations: Sequence[SequenceEvaluation]) -> np.ndarray:
                      for e in evaluations for k in range(e.n_views)])
 
 
+def all_views_within(evaluation: SequenceEvaluation, within_deg: float) -> bool:
+    """Whether every view of the sequence is aligned within `within_deg` degrees."""
+    return bool(np.all(view_errors_deg([evaluation]) < within_deg))
+
+
 def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0) -> Table:
     """Per turntable step and pipeline (network or classical), over the sequences: views
     within `within_deg` of the ground truth, sequences with every view within it, the
@@ -190,7 +195,7 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
     for (step, name), group in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1])):
         errors = view_errors_deg(group)
         within = int(np.sum(errors < within_deg))
-        all_within = sum(bool(np.all(view_errors_deg([e]) < within_deg)) for e in group)
+        all_within = sum(all_views_within(e, within_deg) for e in group)
         rows.append((f"{step:g}", name, str(len(group)), f"{within}/{len(errors)}",
                      f"{all_within}/{len(group)}", fmt(float(np.median(errors)), 2),
                      fmt(float(np.median([e.seconds for e in group])), 1)))

@@ -21,7 +21,13 @@ import numpy as np
 
 from scanalign.evaluate.network_steps import WITHIN_DEG, NetworkStep, within_pct
 from scanalign.evaluate.pairs import PairRecord
-from scanalign.evaluate.report import Table, by_turntable_step, turntable_step_deg, view_errors_deg
+from scanalign.evaluate.report import (
+    Table,
+    all_views_within,
+    by_turntable_step,
+    turntable_step_deg,
+    view_errors_deg,
+)
 from scanalign.evaluate.sequences import CLASSICAL, SequenceEvaluation
 from scanalign.register.network import REFINED
 
@@ -93,7 +99,7 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
         share = SEQUENCES_ALL_WITHIN.get(step)
         if share is None:
             continue
-        done = sum(_all_within(e) for e in group)
+        done = sum(all_views_within(e, VIEW_WITHIN_DEG) for e in group)
         need = int(np.ceil(share * len(group) - 1e-9))  # 0.9 x 10 is 9, whatever the float
         checks.append(TargetCheck(5, f"{group[0].n_views} x {step:g} deg: sequences with every view "
                                      f"within {VIEW_WITHIN_DEG:g} deg (at least {need})",
@@ -151,10 +157,6 @@ def _errors(record: PairRecord, method: str):
 
 def _has(records: Sequence[PairRecord], method: str) -> bool:
     return all(any(o.method == method for o in r.outcomes) for r in records)
-
-
-def _all_within(e: SequenceEvaluation) -> bool:
-    return bool(np.all(view_errors_deg([e]) < VIEW_WITHIN_DEG))
 
 
 def targets_table(checks: Sequence[TargetCheck]) -> Table:

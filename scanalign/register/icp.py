@@ -46,10 +46,10 @@ def _information(source: ScanCloud, target: ScanCloud, voxel: float, distance: f
         source.at(voxel), target.at(voxel), distance, T))
 
 
-def level_distance(distance: float, size: float, spacing: float, options: IcpOptions) -> float:
+def level_distance(distance: float, size: float, spacing: float, spacing_factor: float) -> float:
     """A level's correspondence distance in scene units: a fraction of the size, never
     below `spacing_factor` point spacings."""
-    return max(distance * size, options.spacing_factor * spacing)
+    return max(distance * size, spacing_factor * spacing)
 
 
 def _level(stage: IcpStage, source: ScanCloud, target: ScanCloud,
@@ -57,7 +57,7 @@ def _level(stage: IcpStage, source: ScanCloud, target: ScanCloud,
     """(voxel, correspondence distance) of an ICP level, in scene units."""
     size = max(source.size, target.size)
     spacing = max(source.spacing, target.spacing)
-    return stage.voxel * size, level_distance(stage.distance, size, spacing, options)
+    return stage.voxel * size, level_distance(stage.distance, size, spacing, options.spacing_factor)
 
 
 def evaluate_pose(source: ScanCloud, target: ScanCloud, T: np.ndarray,

@@ -20,6 +20,7 @@ import open3d as o3d
 
 from scanalign.geometry.transforms import rotation_angle_deg
 from scanalign.register.cloud import ScanCloud
+from scanalign.register.icp import level_distance
 from scanalign.register.options import JointOptions
 
 _reg = o3d.pipelines.registration
@@ -38,6 +39,14 @@ class JointResult:
     shift: dict[int, float]
     held: tuple[int, ...]
 
+    @property
+    def largest_turn_deg(self) -> float:
+        return max(self.turn_deg.values())
+
+    @property
+    def largest_shift(self) -> float:
+        return max(self.shift.values())
+
 
 def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[int, np.ndarray],
                    root: int, options: JointOptions | None = None) -> JointResult:
@@ -54,8 +63,9 @@ def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[i
     ids = sorted(T_world_from_view)
     size = max(clouds[k].size for k in ids)
     spacing = max(clouds[k].spacing for k in ids)
-    distance = max(options.distance * size, options.spacing_factor * spacing)
+    distance = level_distance(options.distance, size, spacing, options.spacing_factor)
     downsampled = {k: clouds[k].at(options.voxel * size) for k in ids}
+    centres = {k: _centre(downsampled[k]) for k in ids}
     given = {k: np.asarray(T_world_from_view[k], np.float64) for k in ids}
     poses, held = dict(given), set()
     for _ in range(options.rounds):
@@ -65,19 +75,19 @@ def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[i
                 continue
             neighbours = _neighbours(k, poses, options.neighbour_angle_deg)
             refined = _refine_view(downsampled, k, neighbours, poses, distance, options)
-            turn, shift = _motion(given[k], refined, downsampled[k], size)
+            turn, shift = _motion(given[k], refined, centres[k], size)
             if turn > options.max_correction_deg or shift > options.max_correction_shift:
                 # A polish that moves this far has slid to another fit: the view keeps
                 # its given pose from now on, and the others fit that.
                 held.add(k)
                 poses[k] = given[k]
                 continue
-            step_turn, step_shift = _motion(poses[k], refined, downsampled[k], size)
+            step_turn, step_shift = _motion(poses[k], refined, centres[k], size)
             moved |= step_turn > options.converged_deg or step_shift > options.converged_shift
             poses[k] = refined
         if not moved:
             break
-    motion = {k: _motion(given[k], poses[k], downsampled[k], size) for k in ids}
+    motion = {k: _motion(given[k], poses[k], centres[k], size) for k in ids}
     return JointResult(poses, {k: m[0] for k, m in motion.items()},
                        {k: m[1] for k, m in motion.items()}, tuple(sorted(held)))
 
@@ -118,11 +128,15 @@ def _refine_view(downsampled: Mapping[int, o3d.geometry.PointCloud], k: int, nei
     return np.array(result.transformation)
 
 
-def _motion(T_before: np.ndarray, T_after: np.ndarray, cloud: o3d.geometry.PointCloud,
+def _centre(cloud: o3d.geometry.PointCloud) -> np.ndarray:
+    """(4,) homogeneous mean of the cloud's points (view frame); the origin if empty."""
+    points = np.asarray(cloud.points)
+    return np.append(points.mean(axis=0) if len(points) else np.zeros(3), 1.0)
+
+
+def _motion(T_before: np.ndarray, T_after: np.ndarray, centre: np.ndarray,
             size: float) -> tuple[float, float]:
-    """(rotation in degrees, move of the cloud's centre as a fraction of `size`) from
+    """(rotation in degrees, move of `centre` (4,) as a fraction of `size`) from
     T_before (4, 4) to T_after (4, 4), both world-from-view."""
     turn = rotation_angle_deg(T_before[:3, :3].T @ T_after[:3, :3])
-    points = np.asarray(cloud.points)
-    centre = np.append(points.mean(axis=0) if len(points) else np.zeros(3), 1.0)
     return turn, float(np.linalg.norm((T_after @ centre - T_before @ centre)[:3])) / size
