@@ -47,7 +47,13 @@ from scanalign.register import (
     register_pair,
 )
 from scanalign.scan import View
-from scanalign.turntable import CommonStep, TurntableOptions, common_step, is_full_turn
+from scanalign.turntable import (
+    CommonStep,
+    TurntableOptions,
+    common_step,
+    is_full_turn,
+    turns_once,
+)
 
 PoseEstimator = Callable[[View, View], Sequence[PoseHypothesis]]
 Progress = Callable[[str, int, int, str], None]
@@ -288,12 +294,15 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
     share are registered again: by ICP from the step and by the step itself. A pose
     within the window then wins, and its soft verdict failures are waived: the step is
     backed by several independent pairs, which outweighs one pair's fit (ICP slides
-    along a rotationally symmetric object; a 90-degree step overlaps little).
+    along a rotationally symmetric object; a 90-degree step overlaps little). A pair
+    that turns by 360 / n_views degrees counts twice, once for the full turn it would
+    complete: on a 4-view turntable one right pair then outvotes two wrong ones.
     """
     if options.turntable is None:
         return pairs, None, ()
     size = clouds[0].size
-    step = common_step([result.T_1_from_0 for _, result in pairs], size, options.turntable)
+    step = common_step([result.T_1_from_0 for _, result in pairs], size, options.turntable,
+                       _turn_votes(pairs, len(clouds), options))
     if step is None:
         return pairs, None, ()
     return _recheck(clouds, pairs, range(len(pairs)), step, options, progress)
@@ -318,10 +327,19 @@ def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None, n_views
         # Any group large enough without the loop edge would have been found from the
         # odometry alone, so the step found now is one the loop edge agrees with.
         step = common_step([pairs[i][1].T_1_from_0 for i in steps], clouds[0].size,
-                           options.turntable)
+                           options.turntable,
+                           _turn_votes([pairs[i] for i in steps], n_views, options))
     if step is None or not is_full_turn(step, n_views, options.turntable):
         return pairs, found, ()
     return _recheck(clouds, pairs, loop if found is not None else steps, step, options, progress)
+
+
+def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list[bool]:
+    """Per pair: it passed its verdict with a step that comes round once in n_views views
+    (one more vote for that step: the sequence may be a full turn, unless the loop is
+    refused)."""
+    return [options.loop is not False and result.ok
+            and turns_once(result.T_1_from_0, n_views, options.turntable) for _, result in pairs]
 
 
 def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: CommonStep,
@@ -347,7 +365,7 @@ def _with_step(result: PairResult, source: ScanCloud, target: ScanCloud, step: C
               PoseHypothesis(FIXED_STEP_METHOD, step.T, refine=False)]
     return reconsider(result, source, target, starts,
                       lambda T: step.contains(T, source.size, options.turntable),
-                      options.register, waive=f"the turntable step of {step.support} pairs")
+                      options.register, waive=step.describe())
 
 
 def _wants_loop(pairs: list[_Pair], options: AlignOptions) -> bool:

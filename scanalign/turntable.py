@@ -5,7 +5,9 @@ pair (k, k + 1) related by the same rigid transform T_step = C Rot(theta) C^-1. 
 pairs of a sequence agree on one step, that step is detected here and used to re-register
 the pairs that disagree with it: a wrong pose that passed its verdict (a symmetric flip,
 a 180-degree loop edge) is replaced by the pose ICP finds from the step, and a pair that
-failed gets the step as a start. A hand-held sweep has no common step, so nothing happens.
+failed gets the step as a start. A step of 360 / n degrees in a sequence of n views has
+one more vote, the full turn it completes. A hand-held sweep has no common step, so
+nothing happens.
 """
 
 from __future__ import annotations
@@ -47,11 +49,18 @@ def step_difference(T_a: np.ndarray, T_b: np.ndarray, size: float) -> tuple[floa
 @dataclass(frozen=True)
 class CommonStep:
     """The step of a turntable: T (4, 4) T_next_from_prev, agreed by `support` pairs
-    whose rotations differ from it by `spread_deg` (the median)."""
+    whose rotations differ from it by `spread_deg` (the median); full_turn: the full
+    turn it completes voted for it too."""
 
     T: np.ndarray
     support: int
     spread_deg: float
+    full_turn: bool = False
+
+    def describe(self) -> str:
+        """Who backs the step, for messages."""
+        pairs = f"{self.support} pair{'s' if self.support != 1 else ''}"
+        return f"the turntable step of {pairs}" + (" and the full turn" if self.full_turn else "")
 
     def window_deg(self, options: TurntableOptions) -> float:
         """Poses within this of T are the step (as far as the supporting pairs vary)."""
@@ -63,13 +72,16 @@ class CommonStep:
 
 
 def common_step(steps: Sequence[np.ndarray], size: float,
-                options: TurntableOptions | None = None) -> CommonStep | None:
+                options: TurntableOptions | None = None,
+                turn_votes: Sequence[bool] | None = None) -> CommonStep | None:
     """The step most of `steps` agree on, or None when there is none.
 
     steps: the (4, 4) T_next_from_prev of the pairs (right or wrong); the answer is the
     one that agrees with the most others (the medoid), if at least `min_support` and at
     least half of all steps agree with it. Wrong poses rarely agree with each other, so
-    the majority is the turntable's step.
+    the majority is the turntable's step. turn_votes[i]: step i has one more supporter,
+    the full turn it completes (see `turns_once`; a wrong pose rarely turns by just
+    that much).
     """
     options = options or TurntableOptions()
     if len(steps) < 2:
@@ -77,13 +89,22 @@ def common_step(steps: Sequence[np.ndarray], size: float,
     # support[i]: rotation differences of the steps that agree with step i
     support = [[angle for angle, shift in (step_difference(T, other, size) for other in steps)
                 if angle < options.agree_deg and shift < options.agree_shift] for T in steps]
-    # Most supporters first; among equals the one closest to its supporters (the medoid).
-    best = min(range(len(steps)), key=lambda i: (-len(support[i]), sum(support[i])))
-    if len(support[best]) < max(options.min_support, math.ceil(len(steps) / 2)):
+    turn_votes = turn_votes if turn_votes is not None else [False] * len(steps)
+    votes = [len(s) + bool(vote) for s, vote in zip(support, turn_votes, strict=True)]
+    # Most votes first; among equals the one closest to its supporters (the medoid).
+    best = min(range(len(steps)), key=lambda i: (-votes[i], sum(support[i])))
+    if votes[best] < max(options.min_support, math.ceil(len(steps) / 2)):
         return None
     # The median, so that one supporter a few degrees off does not widen the window.
     spread = float(np.median(support[best]))
-    return CommonStep(np.asarray(steps[best], dtype=np.float64), len(support[best]), spread)
+    return CommonStep(np.asarray(steps[best], dtype=np.float64), len(support[best]), spread,
+                      bool(turn_votes[best]))
+
+
+def turns_once(T: np.ndarray, n_views: int, options: TurntableOptions) -> bool:
+    """Whether the (4, 4) step turns by 360 / n_views degrees (within agree_deg): the
+    step of a turntable that comes round once in n_views views."""
+    return abs(rotation_angle_deg(T[:3, :3]) - 360.0 / n_views) < options.agree_deg
 
 
 def is_full_turn(step: CommonStep, n_views: int, options: TurntableOptions) -> bool:

@@ -195,6 +195,25 @@ class TestAlignSequence:
         assert odometry_only.turntable_step is None
         assert len(odometry_only.aligned_views) < 4
 
+    def test_one_pair_that_completes_the_turn_repairs_the_others(self):
+        views = cached_turntable(4, 90)
+        wrong_axes = {id(views[0]): (0, 1, 0), id(views[2]): (1, 0, 0)}
+
+        def two_wrong(v0: View, v1: View) -> list[PoseHypothesis]:
+            # 0 -> 1 and 2 -> 3 start where ICP cannot recover, each wrong its own way;
+            # only 1 -> 2 is right, one pair against two and no loop edge registered.
+            if id(v0) in wrong_axes:
+                return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0,
+                                                        axis=wrong_axes[id(v0)]))]
+            return gt_estimator(v0, v1)
+
+        options = AlignOptions(register=RegisterOptions(fallback=False))
+        result = align_sequence(views, options, pose_estimator=two_wrong)
+        assert result.turntable_step.support == 1 and result.turntable_step.full_turn
+        assert sorted(result.rechecked)[:2] == [(0, 1), (2, 3)]
+        assert len(result.aligned_views) == 4
+        assert max(world_errors_deg(result, views).values()) < 1.0
+
     def test_joint_refinement_tightens_loose_pairwise_poses(self):
         # Pairwise ICP cut to two coarse iterations leaves the graph's views off by
         # about half a degree to a degree; the joint refinement pulls them in.

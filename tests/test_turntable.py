@@ -5,7 +5,7 @@ import pytest
 
 from scanalign.geometry.transforms import axis_angle_to_matrix, make_transform, rotation_angle_deg
 from scanalign.register.verdict import Verdict
-from scanalign.turntable import TurntableOptions, common_step, is_full_turn
+from scanalign.turntable import TurntableOptions, common_step, is_full_turn, turns_once
 
 SIZE = 2.0
 UP = np.array([0.0, 1.0, 0.0])
@@ -32,6 +32,26 @@ def test_no_step_when_the_pairs_disagree():
 def test_two_of_three_make_a_step_but_two_of_six_do_not():
     assert common_step([step(90.0), step(90.5), step(20.0)], SIZE).support == 2
     assert common_step([step(90.0), step(90.5)] + [step(a) for a in (5, 30, 60, 130)], SIZE) is None
+
+
+def test_the_full_turn_votes_for_the_step_that_completes_it():
+    steps = [step(20.0, axis=(1, 0, 0)), step(90.0), step(150.0, axis=(0, 0, 1))]
+    assert common_step(steps, SIZE) is None
+    found = common_step(steps, SIZE, turn_votes=[False, True, False])
+    assert found.support == 1 and found.full_turn
+    assert rotation_angle_deg(found.T[:3, :3] @ step(90.0)[:3, :3].T) < 1e-6
+    assert found.describe() == "the turntable step of 1 pair and the full turn"
+    # One vote is not a majority of six pairs.
+    assert common_step(steps * 2, SIZE, turn_votes=[False, True, False] * 2).support == 2
+    assert common_step(steps + [step(a) for a in (5, 30, 60)], SIZE,
+                       turn_votes=[False, True] + [False] * 4) is None
+
+
+def test_a_step_turns_once_only_by_its_share_of_the_turn():
+    options = TurntableOptions()
+    assert turns_once(step(90.0), 4, options) and turns_once(step(93.0), 4, options)
+    assert not turns_once(step(180.0), 4, options)  # four of them also come round
+    assert not turns_once(step(0.0), 4, options) and not turns_once(step(72.0), 4, options)
 
 
 def test_a_translation_difference_breaks_agreement():
