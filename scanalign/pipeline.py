@@ -344,11 +344,12 @@ def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list
 
 def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: CommonStep,
              options: AlignOptions, progress):
-    """(pairs, step, rechecked pairs): the candidates that failed or lie outside the
-    step's window registered again from it."""
+    """(pairs, step, rechecked pairs): the candidates that failed, and those that lie
+    outside the step's window when the step may overrule them, registered again from it."""
     size = clouds[0].size
-    redo = [i for i in candidates
-            if not (pairs[i][1].ok and step.contains(pairs[i][1].T_1_from_0, size, options.turntable))]
+    overrules = step.overrules(options.turntable)
+    redo = [i for i in candidates if not pairs[i][1].ok or (
+        overrules and not step.contains(pairs[i][1].T_1_from_0, size, options.turntable))]
     pairs = list(pairs)
     for done, i in enumerate(redo):
         (s, t, kind), result = pairs[i]

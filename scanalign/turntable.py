@@ -62,6 +62,11 @@ class CommonStep:
         pairs = f"{self.support} pair{'s' if self.support != 1 else ''}"
         return f"the turntable step of {pairs}" + (" and the full turn" if self.full_turn else "")
 
+    def overrules(self, options: TurntableOptions) -> bool:
+        """Whether the step may replace poses that passed their verdict: only when
+        `min_support` pairs back it; the full turn's vote alone repairs failed pairs."""
+        return self.support >= options.min_support
+
     def window_deg(self, options: TurntableOptions) -> float:
         """Poses within this of T are the step (as far as the supporting pairs vary)."""
         return max(options.trust_deg, 3.0 * self.spread_deg)

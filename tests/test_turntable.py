@@ -41,6 +41,10 @@ def test_the_full_turn_votes_for_the_step_that_completes_it():
     assert found.support == 1 and found.full_turn
     assert rotation_angle_deg(found.T[:3, :3] @ step(90.0)[:3, :3].T) < 1e-6
     assert found.describe() == "the turntable step of 1 pair and the full turn"
+    # Backed by one pair, the step repairs failed pairs but overrules no pair that passed.
+    options = TurntableOptions()
+    assert not found.overrules(options)
+    assert common_step([step(90.0), step(90.5), step(20.0)], SIZE).overrules(options)
     # One vote is not a majority of six pairs.
     assert common_step(steps * 2, SIZE, turn_votes=[False, True, False] * 2).support == 2
     assert common_step(steps + [step(a) for a in (5, 30, 60)], SIZE,
