@@ -59,6 +59,22 @@ def wrong_estimator(v0: View, v1: View) -> list[PoseHypothesis]:
     return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0, axis=(0, 1, 0)))]
 
 
+def turntable4_with_two_wrong_pairs():
+    """A 4 x 90 degree turntable and an estimator whose starts for 0 -> 1 and 2 -> 3 ICP
+    cannot recover from, each wrong its own way so that they agree on no step; the
+    starts of 1 -> 2 and 3 -> 0 are right."""
+    views = cached_turntable(4, 90)
+    wrong_axes = {id(views[0]): (0, 1, 0), id(views[2]): (1, 0, 0)}
+
+    def two_wrong(v0: View, v1: View) -> list[PoseHypothesis]:
+        if id(v0) in wrong_axes:
+            return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0,
+                                                    axis=wrong_axes[id(v0)]))]
+        return gt_estimator(v0, v1)
+
+    return views, two_wrong
+
+
 def torus_view(width=96, height=80) -> View:
     """A different object from the same ring camera: it cannot register with the blob."""
     mesh = o3d.geometry.TriangleMesh.create_torus(torus_radius=0.9, tube_radius=0.35)
@@ -173,17 +189,7 @@ class TestAlignSequence:
         assert not without.pairs[2].registered and without.turntable_step is None
 
     def test_the_loop_edge_of_a_full_turn_counts_towards_the_step(self):
-        views = cached_turntable(4, 90)
-        wrong_axes = {id(views[0]): (0, 1, 0), id(views[2]): (1, 0, 0)}
-
-        def two_wrong(v0: View, v1: View) -> list[PoseHypothesis]:
-            # 0 -> 1 and 2 -> 3 get starts ICP cannot recover from, each wrong its own way
-            # so that they agree on no step; 1 -> 2 and the loop 3 -> 0 are right.
-            if id(v0) in wrong_axes:
-                return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0,
-                                                        axis=wrong_axes[id(v0)]))]
-            return gt_estimator(v0, v1)
-
+        views, two_wrong = turntable4_with_two_wrong_pairs()
         options = AlignOptions(register=RegisterOptions(fallback=False), loop=True)
         result = align_sequence(views, options, pose_estimator=two_wrong)
         assert sorted(result.rechecked) == [(0, 1), (2, 3)]
@@ -196,21 +202,13 @@ class TestAlignSequence:
         assert len(odometry_only.aligned_views) < 4
 
     def test_one_pair_that_completes_the_turn_repairs_the_others(self):
-        views = cached_turntable(4, 90)
-        wrong_axes = {id(views[0]): (0, 1, 0), id(views[2]): (1, 0, 0)}
-
-        def two_wrong(v0: View, v1: View) -> list[PoseHypothesis]:
-            # 0 -> 1 and 2 -> 3 start where ICP cannot recover, each wrong its own way;
-            # only 1 -> 2 is right, one pair against two and no loop edge registered.
-            if id(v0) in wrong_axes:
-                return [PoseHypothesis("net", perturbed(gt_T_1_from_0(v0, v1), v0, 100.0,
-                                                        axis=wrong_axes[id(v0)]))]
-            return gt_estimator(v0, v1)
-
+        # Only 1 -> 2 is right: one pair against two, and the chained odometry closes no
+        # loop, so no loop edge is registered before the turntable stage.
+        views, two_wrong = turntable4_with_two_wrong_pairs()
         options = AlignOptions(register=RegisterOptions(fallback=False))
         result = align_sequence(views, options, pose_estimator=two_wrong)
         assert result.turntable_step.support == 1 and result.turntable_step.full_turn
-        assert sorted(result.rechecked)[:2] == [(0, 1), (2, 3)]
+        assert sorted(result.rechecked) == [(0, 1), (2, 3)]
         assert len(result.aligned_views) == 4
         assert max(world_errors_deg(result, views).values()) < 1.0
 
