@@ -67,7 +67,8 @@ class AlignOptions:
     """How to align a sequence.
 
     loop: None = close the loop when the chained rotation comes round (about 360
-    degrees), True = always register last -> first, False = never; skip_edges: also
+    degrees), True = always register last -> first, False = never (and the turntable
+    prior does not assume the views make a full turn); skip_edges: also
     register k -> k+2; strict: raise RegistrationError unless every view is aligned;
     min_valid_pixels: fewer valid depth pixels make a view unusable; gt_world: the world
     is view 0's ground-truth frame when it has R, t (else its camera frame);
@@ -191,8 +192,9 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     t_turntable = clock.lap()
     loop = _wants_loop(pairs, options)
     pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
-    pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, len(views), options, progress)
-    rechecked += rechecked_loop
+    pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
+                                                  options, progress)
+    rechecked += tuple(key for key in rechecked_loop if key not in rechecked)
     t_loop = clock.lap()
     graph = _optimise(views, pairs, clouds[0].size, options, progress)
     reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
@@ -290,13 +292,15 @@ def _status(source: int, target: int, result: PairResult) -> str:
 def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
     """(pairs, common step or None, rechecked pairs).
 
-    The odometry pairs that failed or lie outside the window of the step most of them
-    share are registered again: by ICP from the step and by the step itself. A pose
+    The odometry pairs that failed, or lie outside the window of the step most of them
+    share, are registered again: by ICP from the step and by the step itself. A pose
     within the window then wins, and its soft verdict failures are waived: the step is
-    backed by several independent pairs, which outweighs one pair's fit (ICP slides
-    along a rotationally symmetric object; a 90-degree step overlaps little). A pair
-    that turns by 360 / n_views degrees counts twice, once for the full turn it would
-    complete: on a 4-view turntable one right pair then outvotes two wrong ones.
+    backed by several independent pairs, or one and the full turn, which outweighs one
+    pair's fit (ICP slides along a rotationally symmetric object; a 90-degree step
+    overlaps little). A pair that passed with a step of 360 / n_views degrees counts
+    twice, once for the full turn it would complete: on a 4-view turntable one right
+    pair then outvotes two wrong ones, and repairs the pairs that failed (it overrules
+    no pair that passed: see `CommonStep.overrules`).
     """
     if options.turntable is None:
         return pairs, None, ()
@@ -308,30 +312,35 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
     return _recheck(clouds, pairs, range(len(pairs)), step, options, progress)
 
 
-def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None, n_views: int,
-                    options: AlignOptions, progress):
+def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None,
+                    repaired: Sequence[tuple[int, int]], n_views: int, options: AlignOptions,
+                    progress):
     """(pairs, common step or None, rechecked pairs) once the loop edge is registered.
 
     When the step makes a full turn in n_views steps, last -> first is one more step, so
     the loop edge is rechecked like the odometry pairs. Where the odometry pairs had no
-    step in common, the loop edge also counts towards one: on a 4-view turntable two
-    right steps (one of them the loop) outvote two wrong ones that agree with nothing,
-    and then every pair is rechecked from it.
+    step in common, or one too weak to overrule a pair, the loop edge also counts towards
+    one: on a 4-view turntable two right steps (one of them the loop) outvote two wrong
+    ones that agree with nothing, and then every pair is rechecked from it.
     """
     loop = [i for i, ((_, _, kind), _) in enumerate(pairs) if kind == "loop"]
     if options.turntable is None or not loop:
         return pairs, step, ()
     found = step
     steps = [i for i, ((_, _, kind), _) in enumerate(pairs) if kind in ("odometry", "loop")]
-    if step is None:
-        # Any group large enough without the loop edge would have been found from the
-        # odometry alone, so the step found now is one the loop edge agrees with.
-        step = common_step([pairs[i][1].T_1_from_0 for i in steps], clouds[0].size,
-                           options.turntable,
-                           _turn_votes([pairs[i] for i in steps], n_views, options))
+    if step is None or not step.overrules(options.turntable):
+        # Any group large enough without the loop edge was found from the odometry alone,
+        # so a step found now is one the loop edge agrees with. The pairs repaired from
+        # the step found before would vote for it a second time: they do not count.
+        voters = [i for i in steps if pairs[i][0][:2] not in repaired]
+        recount = common_step([pairs[i][1].T_1_from_0 for i in voters], clouds[0].size,
+                              options.turntable,
+                              _turn_votes([pairs[i] for i in voters], n_views, options))
+        if recount is not None and (step is None or recount.overrules(options.turntable)):
+            step = recount
     if step is None or not is_full_turn(step, n_views, options.turntable):
         return pairs, found, ()
-    return _recheck(clouds, pairs, loop if found is not None else steps, step, options, progress)
+    return _recheck(clouds, pairs, loop if step is found else steps, step, options, progress)
 
 
 def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list[bool]:

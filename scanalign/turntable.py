@@ -27,9 +27,10 @@ class TurntableOptions:
 
     agree_deg, agree_shift (fraction of the object size): two steps agree when their
     rotations differ by less than agree_deg and their translations by less than
-    agree_shift; min_support: agreeing steps (itself included) needed at the least, and
-    at least half of the pairs must agree; trust_deg: the least width of the window
-    about the common step (see `CommonStep.window_deg`).
+    agree_shift; min_support: votes needed at the least (the agreeing steps, itself
+    included, and the full turn's), and at least as many as half of the pairs; also the
+    agreeing pairs a step needs to overrule a pair that passed its verdict; trust_deg:
+    the least width of the window about the common step (see `CommonStep.window_deg`).
     """
 
     agree_deg: float = 5.0
@@ -84,26 +85,30 @@ def common_step(steps: Sequence[np.ndarray], size: float,
     steps: the (4, 4) T_next_from_prev of the pairs (right or wrong); the answer is the
     one that agrees with the most others (the medoid), if at least `min_support` and at
     least half of all steps agree with it. Wrong poses rarely agree with each other, so
-    the majority is the turntable's step. turn_votes[i]: step i has one more supporter,
-    the full turn it completes (see `turns_once`; a wrong pose rarely turns by just
-    that much).
+    the majority is the turntable's step. turn_votes[i]: step i turns as one step of a
+    full turn (see `turns_once`; a wrong pose rarely turns by just that much), which
+    gives the group of steps agreeing with it one more vote.
     """
     options = options or TurntableOptions()
     if len(steps) < 2:
         return None
-    # support[i]: rotation differences of the steps that agree with step i
-    support = [[angle for angle, shift in (step_difference(T, other, size) for other in steps)
-                if angle < options.agree_deg and shift < options.agree_shift] for T in steps]
     turn_votes = turn_votes if turn_votes is not None else [False] * len(steps)
-    votes = [len(s) + bool(vote) for s, vote in zip(support, turn_votes, strict=True)]
-    # Most votes first; among equals the one closest to its supporters (the medoid).
-    best = min(range(len(steps)), key=lambda i: (-votes[i], sum(support[i])))
+    # agree[i]: (index, rotation difference) of the steps that agree with step i
+    agree = [[(j, angle) for j, (angle, shift) in
+              enumerate(step_difference(T, other, size) for other in steps)
+              if angle < options.agree_deg and shift < options.agree_shift] for T in steps]
+    full_turn = [any(turn_votes[j] for j, _ in group) for group in agree]
+    votes = [len(group) + turn for group, turn in zip(agree, full_turn, strict=True)]
+    # Most votes, then most pairs (the full turn's vote breaks no tie against a pair);
+    # among equals the one closest to its supporters (the medoid).
+    best = min(range(len(steps)),
+               key=lambda i: (-votes[i], -len(agree[i]), sum(a for _, a in agree[i])))
     if votes[best] < max(options.min_support, math.ceil(len(steps) / 2)):
         return None
     # The median, so that one supporter a few degrees off does not widen the window.
-    spread = float(np.median(support[best]))
-    return CommonStep(np.asarray(steps[best], dtype=np.float64), len(support[best]), spread,
-                      bool(turn_votes[best]))
+    spread = float(np.median([a for _, a in agree[best]]))
+    return CommonStep(np.asarray(steps[best], dtype=np.float64), len(agree[best]), spread,
+                      full_turn[best])
 
 
 def turns_once(T: np.ndarray, n_views: int, options: TurntableOptions) -> bool:

@@ -203,12 +203,13 @@ class TestAlignSequence:
 
     def test_one_pair_that_completes_the_turn_repairs_the_others(self):
         # Only 1 -> 2 is right: one pair against two, and the chained odometry closes no
-        # loop, so no loop edge is registered before the turntable stage.
+        # loop. The full turn's vote makes 1 -> 2 the step, 0 -> 1 is repaired from it,
+        # the chain now comes round, and the loop edge joins the step.
         views, two_wrong = turntable4_with_two_wrong_pairs()
         options = AlignOptions(register=RegisterOptions(fallback=False))
         result = align_sequence(views, options, pose_estimator=two_wrong)
-        assert result.turntable_step.support == 1 and result.turntable_step.full_turn
-        assert sorted(result.rechecked) == [(0, 1), (2, 3)]
+        assert result.turntable_step.full_turn and result.loop_closed
+        assert result.rechecked == ((0, 1), (2, 3))
         assert len(result.aligned_views) == 4
         assert max(world_errors_deg(result, views).values()) < 1.0
 

@@ -51,6 +51,24 @@ def test_the_full_turn_votes_for_the_step_that_completes_it():
                        turn_votes=[False, True] + [False] * 4) is None
 
 
+def test_the_full_turn_breaks_no_tie_against_a_pair():
+    # A lone flipped pair that turns 90 degrees about another axis: one pair and the
+    # turn's vote against two pairs that agree; the two win.
+    steps = [step(30.0), step(30.8), step(90.0, axis=(1, 0, 0))]
+    found = common_step(steps, SIZE, turn_votes=[False, False, True])
+    assert found.support == 2 and not found.full_turn
+    assert rotation_angle_deg(found.T[:3, :3] @ step(30.0)[:3, :3].T) < 1.0
+
+
+def test_the_full_turn_votes_for_the_whole_group():
+    # The pair that turns within 5 degrees of 90 is off the centre of its group; the
+    # vote goes to the group, whose medoid stays the step.
+    found = common_step([step(87.0), step(87.0), step(91.0)], SIZE,
+                        turn_votes=[False, False, True])
+    assert found.full_turn and found.support == 3
+    assert rotation_angle_deg(found.T[:3, :3] @ step(87.0)[:3, :3].T) < 1e-6
+
+
 def test_a_step_turns_once_only_by_its_share_of_the_turn():
     options = TurntableOptions()
     assert turns_once(step(90.0), 4, options) and turns_once(step(93.0), 4, options)

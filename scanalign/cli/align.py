@@ -46,8 +46,9 @@ def align_command(
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: the shipped weights_train/.")] = None,
     loop: Annotated[bool | None, typer.Option(
-        "--loop/--no-loop", help="Close the loop last -> first (default: when the views go round).")]
-    = None,
+        "--loop/--no-loop",
+        help="Close the loop last -> first (default: when the views go round); --no-loop "
+             "also keeps the turntable prior from assuming a full turn.")] = None,
     skip_edges: Annotated[bool, typer.Option(help="Also register k -> k+2.")] = False,
     turntable: Annotated[bool, typer.Option(
         help="Detect a step common to most pairs (a turntable) and register the pairs that "
