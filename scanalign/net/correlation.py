@@ -12,7 +12,10 @@ def normalise(feat: torch.Tensor) -> torch.Tensor:
     Removing the per-channel offsets (biases, mean brightness) spreads the cosines of
     the costs at initialisation, where they would all be close to one.
     """
-    return F.normalize(feat - feat.mean((2, 3), keepdim=True), dim=1)
+    centred = feat - feat.mean((2, 3), keepdim=True)
+    # F.normalize's norm over the channels of an NCHW map is a strided reduction, 5-10x
+    # slower on the CPU than this sum of squares (the same 1e-12 floor on the length).
+    return centred * torch.rsqrt((centred * centred).sum(1, keepdim=True).clamp_min(1e-24))
 
 
 def cost_volume(feat0: torch.Tensor, feat1: torch.Tensor, max_displacement: int) -> torch.Tensor:

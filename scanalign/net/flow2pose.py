@@ -89,10 +89,8 @@ class Flow2PoseNet(nn.Module):
         if not backward_flow:
             return self.flow_net(image0, image1, normals0, normals1, vertices0, vertices1,
                                  mask0, mask1), None
-        views = ((image0, image1), (normals0, normals1), (vertices0, vertices1), (mask0, mask1))
-        # One pass on the batch [pair; swapped pair], in InvNet's argument order.
-        both = [torch.cat(side) for a, b in views for side in ((a, b), (b, a))]
-        out = self.flow_net(*both)
+        out = self.flow_net(image0, image1, normals0, normals1, vertices0, vertices1,
+                            mask0, mask1, both_directions=True)
         batch = image0.shape[0]
         forward = InvNetOutput(out.flow[:batch], [f[:batch] for f in out.flows], out.strides)
         return forward, out.flow[batch:]

@@ -94,7 +94,8 @@ class InvNet(nn.Module):
 
     def forward(self, image0: torch.Tensor, image1: torch.Tensor, normals0: torch.Tensor,
                 normals1: torch.Tensor, vertices0: torch.Tensor, vertices1: torch.Tensor,
-                mask0: torch.Tensor, mask1: torch.Tensor) -> InvNetOutput:
+                mask0: torch.Tensor, mask1: torch.Tensor, *,
+                both_directions: bool = False) -> InvNetOutput:
         """Flow F01 from view 0 to view 1: pixel x of view 0 lies at x + F01 in view 1.
 
         image0/1: (B, 1, H, W) grey values in [0, 1];
@@ -102,6 +103,8 @@ class InvNet(nn.Module):
         vertices0/1: (B, 3, H, W) vertices normalised to the unit cube by the caller
         (preprocessing), 0 where invalid; mask0/1: (B, 1, H, W) float validity {0, 1}.
         Any H, W: the maps are padded to a multiple of `config.stride` and cropped back.
+        both_directions: the output has batch 2B, F01 then F10, from one pass whose
+        pyramids see each view once (the same as a pass on the pair and its swap).
         """
         check_pair_inputs(image0=image0, image1=image1, normals0=normals0, normals1=normals1,
                           vertices0=vertices0, vertices1=vertices1, mask0=mask0, mask1=mask1)
@@ -110,18 +113,25 @@ class InvNet(nn.Module):
         images = padder.pad(torch.cat([image0, image1]), mode="replicate")
         feats0, feats1 = self._features(padder, images, torch.cat([normals0, normals1]),
                                         torch.cat([vertices0, vertices1]),
-                                        torch.cat([mask0, mask1]), batch)
+                                        torch.cat([mask0, mask1]), batch, both_directions)
         flows, hidden = self._coarse_to_fine(feats0, feats1)
-        flows += self._upsample(flows[-1], hidden, feats0, images[:batch])
+        flows += self._upsample(flows[-1], hidden, feats0,
+                                images if both_directions else images[:batch])
         strides = tuple(2**level for level in range(self.config.levels, -1, -1))
         return InvNetOutput(flow=padder.unpad(flows[-1]), flows=flows, strides=strides)
 
-    def _features(self, padder: InputPadder, images, normals, vertices, masks, batch: int):
-        """Both views stacked on the batch -> per level (image, normal, vertex) per view."""
+    def _features(self, padder: InputPadder, images, normals, vertices, masks, batch: int,
+                  both_directions: bool):
+        """Both views stacked on the batch -> per level (image, normal, vertex) per view;
+        with `both_directions`, the source side is [view 0; view 1] and the target side
+        the same features swapped, [view 1; view 0]."""
         masks = padder.pad(masks)
         levels = list(zip(self.pyramids[0](images),
                           self.pyramids[1](padder.pad(normals), masks),
                           self.pyramids[2](padder.pad(vertices), masks), strict=True))
+        if both_directions:
+            feats1 = [tuple(torch.cat([f[batch:], f[:batch]]) for f in level) for level in levels]
+            return [tuple(level) for level in levels], feats1
         feats0 = [tuple(f[:batch] for f in level) for level in levels]
         feats1 = [tuple(f[batch:] for f in level) for level in levels]
         return feats0, feats1

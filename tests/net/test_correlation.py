@@ -1,6 +1,6 @@
 import torch
 
-from scanalign.net.correlation import cost_volume, cost_volume_reference
+from scanalign.net.correlation import cost_volume, cost_volume_reference, normalise
 
 
 class TestCostVolume:
@@ -24,3 +24,15 @@ class TestCostVolume:
         f0, f1 = torch.randn(1, 4, 5, 5), torch.randn(1, 4, 5, 5)
         assert torch.allclose(cost_volume(f0, f1, 1), cost_volume(1e-3 * f0, 7 * f1, 1),
                               atol=1e-5)
+
+
+class TestNormalise:
+    def test_equals_unit_length_of_the_centred_features(self):
+        feat = torch.randn(2, 6, 5, 7, generator=torch.Generator().manual_seed(1))
+        centred = feat - feat.mean((2, 3), keepdim=True)
+        assert torch.allclose(normalise(feat), torch.nn.functional.normalize(centred, dim=1),
+                              atol=1e-6)
+
+    def test_a_constant_map_stays_zero_without_nan(self):
+        out = normalise(torch.full((1, 3, 4, 4), 2.5))
+        assert torch.equal(out, torch.zeros_like(out))

@@ -52,3 +52,16 @@ class TestInvNet:
         inputs["normals1"] = inputs["normals1"][:, :2]
         with pytest.raises(ValueError, match=r"normals1 must be \(B, 3, H, W\).*\(1, 2, 32, 40\)"):
             InvNet(SMALL)(**inputs)
+
+    def test_both_directions_equal_the_pair_and_its_swap(self):
+        torch.manual_seed(0)
+        net = InvNet(SMALL).eval()
+        inputs = pair_inputs(2, 32, 40)
+        swapped = {name[:-1] + str(1 - int(name[-1])): x for name, x in inputs.items()}
+        with torch.no_grad():
+            both = net(**inputs, both_directions=True)
+            forward, backward = net(**inputs).flow, net(**swapped).flow
+        assert both.flow.shape == (4, 2, 32, 40)
+        assert torch.allclose(both.flow[:2], forward, atol=1e-5)
+        assert torch.allclose(both.flow[2:], backward, atol=1e-5)
+        assert not torch.allclose(forward, backward, atol=1e-3)
