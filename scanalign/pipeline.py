@@ -60,6 +60,7 @@ Progress = Callable[[str, int, int, str], None]
 EdgeKind = Literal["odometry", "loop", "skip"]
 TURNTABLE_METHOD = "turntable"  # ICP started from the common turntable step
 FIXED_STEP_METHOD = "turntable-fixed"  # the common step itself, not refined
+CHAIN_METHOD = "chain"  # ICP started from the chained odometry (loop and skip edges)
 
 
 @dataclass(frozen=True)
@@ -402,7 +403,7 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
     for i, (s, t, kind) in enumerate(wanted):
         start = None
         if s in chained and t in chained:
-            start = PoseHypothesis("chain", invert(chained[t]) @ chained[s])
+            start = PoseHypothesis(CHAIN_METHOD, invert(chained[t]) @ chained[s])
         hypotheses = _hypotheses(views[s], views[t], estimator, start)
         result = register_pair(clouds[s], clouds[t], hypotheses, options.register)
         closures.append(((s, t, kind), result))

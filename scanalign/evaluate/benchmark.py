@@ -28,6 +28,7 @@ from scanalign.evaluate.pairs import PairEvaluation, evaluate_scenes
 from scanalign.evaluate.plot import plot_recall
 from scanalign.evaluate.report import (
     network_steps_table,
+    pair_methods_table,
     pair_tables,
     pipelines_table,
     report_json,
@@ -162,7 +163,8 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps)
     tables = [targets_table(targets), *pair_tables(result.pairs)]
     if result.sequences:
-        tables += [pipelines_table(result.sequences), sequences_table(result.sequences)]
+        tables += [pipelines_table(result.sequences), pair_methods_table(result.sequences),
+                   sequences_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
     write_markdown(config.out / "results.md", tables, header)

@@ -29,6 +29,10 @@ from scanalign.evaluate.pairs import PairEvaluation
 from scanalign.evaluate.sequences import SequenceEvaluation
 from scanalign.evaluate.summary import ALL, GroupSummary
 from scanalign.io.atomic import write_bytes, write_json
+from scanalign.pipeline import CHAIN_METHOD, FIXED_STEP_METHOD, TURNTABLE_METHOD
+from scanalign.register import GLOBAL_METHOD
+
+METHOD_FAMILIES = ("network", "FPFH + RANSAC", "turntable step", "chained odometry", "other")
 
 DEFINITIONS = {
     "RRE": "rotation error arccos((tr(R^T R_gt) - 1) / 2), degrees",
@@ -204,6 +208,45 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
     return Table("Turntable sequences: scanalign against the classical pipeline", columns, tuple(rows),
                  "view error: orientation error of a view's world pose after aligning the world "
                  "frames; a view left unaligned counts as infinite")
+
+
+def method_family(method: str) -> str:
+    """Where the pose that registered a pair came from, as `pair_methods_table` groups
+    it: the network's start poses (net-*), FPFH + RANSAC, the turntable step (refined by
+    ICP or not), the chained odometry (loop edges), or other (the identity)."""
+    if method.startswith("net-"):
+        return "network"
+    if method == GLOBAL_METHOD:
+        return "FPFH + RANSAC"
+    if method in (TURNTABLE_METHOD, FIXED_STEP_METHOD):
+        return "turntable step"
+    if method == CHAIN_METHOD:
+        return "chained odometry"
+    return "other"
+
+
+def pair_methods_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
+    """Per turntable step and pipeline: how many of the registered pairs (odometry and
+    loop edges) each kind of start pose registered, and how many pairs none did."""
+    groups: dict[tuple[float, str], list[SequenceEvaluation]] = {}
+    for e in evaluations:
+        groups.setdefault((turntable_step_deg(e.n_views), e.estimator), []).append(e)
+    rows = []
+    for (step, name), group in sorted(groups.items()):
+        pairs = [p for e in group for p in e.pairs]
+        counts = {family: 0 for family in METHOD_FAMILIES}
+        for p in pairs:
+            if p.registered:
+                counts[method_family(p.method)] += 1
+        unregistered = sum(not p.registered for p in pairs)
+        rows.append((f"{step:g}", name, str(len(pairs)), *(str(counts[f]) for f in METHOD_FAMILIES),
+                     str(unregistered)))
+    return Table("Turntable sequences: what registered each pair",
+                 ("step deg", "pipeline", "pairs", *METHOD_FAMILIES, "not registered"),
+                 tuple(rows),
+                 "the start pose of the ICP result each pair kept; network: its Procrustes, "
+                 "3 Step or refined pose; turntable step: the step most pairs share, "
+                 "with or without ICP; chained odometry: the loop edge started from the chain")
 
 
 def network_steps_table(steps: Sequence[NetworkStep]) -> Table:

@@ -7,7 +7,9 @@ import pytest
 from scanalign.evaluate.network_steps import NetworkStep
 from scanalign.evaluate.report import (
     fmt,
+    method_family,
     network_steps_table,
+    pair_methods_table,
     pair_tables,
     pipelines_table,
     report_json,
@@ -122,6 +124,29 @@ def test_pipelines_table_counts_views_within_one_degree(sequence_evaluation):
     assert rows["network"][3] == f"{n}/{n}" and rows["network"][4] == "1/1"
     assert rows["classical"][3] == f"{n - 2}/{n}" and rows["classical"][4] == "0/1"
     assert rows["network"][0] == f"{360 / n:g}"
+
+
+@pytest.mark.parametrize("method, family", [
+    ("net-procrustes", "network"), ("net-refined", "network"), ("fpfh", "FPFH + RANSAC"),
+    ("turntable", "turntable step"), ("turntable-fixed", "turntable step"),
+    ("chain", "chained odometry"), ("identity", "other")])
+def test_method_family(method, family):
+    assert method_family(method) == family
+
+
+def test_pair_methods_table_counts_what_registered_each_pair(sequence_evaluation):
+    import dataclasses
+
+    pair = sequence_evaluation.pairs[0]
+    methods = [("net-procrustes", True), ("net-3step", True), ("fpfh", True),
+               ("turntable-fixed", True), ("chain", True), ("net-procrustes", False)]
+    pairs = tuple(dataclasses.replace(pair, method=m, registered=ok) for m, ok in methods)
+    table = pair_methods_table([dataclasses.replace(sequence_evaluation, pairs=pairs,
+                                                    estimator="network")])
+    row = dict(zip(table.columns, table.rows[0], strict=True))
+    assert row["pairs"] == "6" and row["network"] == "2" and row["not registered"] == "1"
+    assert (row["FPFH + RANSAC"], row["turntable step"], row["chained odometry"]) == ("1", "1", "1")
+    assert row["other"] == "0"
 
 
 def test_network_steps_table_groups_by_step_and_takes_the_better_pose():
