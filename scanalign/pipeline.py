@@ -177,8 +177,9 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     """Align a turntable (or sweep) sequence of views into one fused cloud.
 
     pose_estimator(view_k, view_k1) gives pose hypotheses T_k1_from_k (e.g. the
-    network's); without it ICP starts from the identity, and an estimator returning
-    no hypothesis makes every pair use FPFH + RANSAC (the classical pipeline).
+    network's, register.network.NetworkHypotheses, whose `prepare` batches the odometry
+    pairs); without it ICP starts from the identity, and an estimator returning no
+    hypothesis makes every pair use FPFH + RANSAC (the classical pipeline).
     Raises InputError for unusable input (before any heavy work) and RegistrationError
     when nothing aligns, or with `strict` when not every view does.
     """
@@ -274,9 +275,14 @@ def _hypotheses(view0: View, view1: View, estimator: PoseEstimator | None,
 
 
 def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list[_Pair]:
-    """Register every consecutive pair (k, k + 1)."""
+    """Register every consecutive pair (k, k + 1). An estimator with a `prepare` method
+    (the network's) gets all of them first, to batch its work."""
     pairs = []
     total = len(views) - 1
+    prepare = getattr(estimator, "prepare", None)
+    if prepare is not None:
+        prepare([(views[k], views[k + 1]) for k in range(total)],
+                lambda done, count: progress("network", done, count, f"{done}/{count} pairs"))
     for k in range(total):
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
         result = register_pair(clouds[k], clouds[k + 1], hypotheses, options.register)

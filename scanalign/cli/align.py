@@ -120,15 +120,17 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
     (methods empty: the classical pipeline)."""
     if methods == ():
         return lambda view0, view1: []
-    from scanalign.register.network import NetworkPoseEstimator, default_weights
+    from scanalign.register.network import (
+        DEFAULT_HYPOTHESES,
+        NetworkHypotheses,
+        NetworkPoseEstimator,
+        default_weights,
+    )
 
     path = weights if weights is not None else default_weights()
     if weights is None and not path.is_file():
         raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
-    estimator = NetworkPoseEstimator(path)
-    if methods is None:
-        return estimator.hypotheses
-    return lambda view0, view1: estimator.hypotheses(view0, view1, methods)
+    return NetworkHypotheses(NetworkPoseEstimator(path), methods or DEFAULT_HYPOTHESES)
 
 
 def _joint_summary(joint) -> str:

@@ -34,6 +34,7 @@ from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, RegisterOptions, object_size
+from scanalign.register.network import NetworkHypotheses
 from scanalign.scan import View
 
 Progress = Callable[[str, int, int, str], None]
@@ -121,7 +122,7 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         estimator, path = load_network(weights)
         if estimator is None and weights is not None:
             raise InputError(f"{path}: no such weights file")
-        hypotheses = estimator.hypotheses if estimator is not None else None
+        hypotheses = NetworkHypotheses(estimator) if estimator is not None else None
         name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
         warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
     started = time.perf_counter()

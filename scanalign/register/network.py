@@ -4,7 +4,7 @@ poses and flow mapped back to raw camera coordinates and full-resolution pixels.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +21,9 @@ from scanalign.reproject import refine_by_reprojection
 from scanalign.scan import View
 
 WEIGHTS_ENV = "SCANALIGN_WEIGHTS"
+PAIRS_PER_PASS = 8
+"""Pairs in one batched network pass: on 2 CPU cores a batch of 7 costs 47 ms a pair
+against 65 ms for one pair alone (160x128, with the backward flow)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights_train" / "flow2pose.safetensors"
 REFINED = "refined"
 """The Procrustes pose re-estimated on view 1 reprojected at it (reproject.py)."""
@@ -82,38 +85,72 @@ class NetworkPoseEstimator:
         self.device = torch.device(device)
 
     def estimate(self, view0: View, view1: View) -> NetworkEstimate:
-        poses, flow = self._forward(view0, view1)
+        return self.estimate_pairs([(view0, view1)])[0]
 
+    def estimate_pairs(self, pairs: Sequence[tuple[View, View]],
+                       on_pass: Callable[[int, int], None] | None = None) -> list[NetworkEstimate]:
+        """One estimate per pair (view0, view1), the pairs run PAIRS_PER_PASS at a time;
+        on_pass(pairs done, pairs in all) after each pass."""
+        estimates = []
+        for start in range(0, len(pairs), PAIRS_PER_PASS):
+            chunk = pairs[start:start + PAIRS_PER_PASS]
+            for (view0, view1), (poses, flow) in zip(chunk, self._forward(chunk), strict=True):
+                estimates.append(NetworkEstimate(poses, flow, view0.mask, self._refiner(view0, view1)))
+            if on_pass is not None:
+                on_pass(len(estimates), len(pairs))
+        return estimates
+
+    def _refiner(self, view0: View, view1: View) -> Callable[[np.ndarray], np.ndarray]:
         def refine(T_1_from_0: np.ndarray) -> np.ndarray:
             return refine_by_reprojection(view0, view1, T_1_from_0,
-                                          lambda a, b: self._forward(a, b)[0]["procrustes"])
-
-        return NetworkEstimate(poses, flow, view0.mask, refine)
+                                          lambda a, b: self._forward([(a, b)])[0][0]["procrustes"])
+        return refine
 
     @torch.no_grad()
-    def _forward(self, view0: View, view1: View) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """One pass: the poses per method name and the flow F01 (H, W, 2) at full res."""
-        pair = prepare_pair(view0, view1, self.size)
+    def _forward(self, pairs: Sequence[tuple[View, View]]) -> list[tuple[dict[str, np.ndarray], np.ndarray]]:
+        """One batched pass: per pair, the poses per method name and the flow F01
+        (H, W, 2) at the full resolution of its views."""
+        prepared = [prepare_pair(view0, view1, self.size) for view0, view1 in pairs]
 
-        def both(arr: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-            t = torch.from_numpy(arr).to(self.device)
-            return t[0:1], t[1:2]
+        def both(name: str) -> tuple[torch.Tensor, torch.Tensor]:
+            t = torch.from_numpy(np.stack([getattr(p, name) for p in prepared])).to(self.device)
+            return t[:, 0], t[:, 1]  # (P, 2, C, h, w) -> views 0 and 1, (P, C, h, w) each
 
-        (i0, i1), (n0, n1), (v0, v1), (m0, m1) = map(
-            both, (pair.image, pair.normals, pair.vertices, pair.mask))
+        (i0, i1), (n0, n1), (v0, v1), (m0, m1) = map(both, ("image", "normals", "vertices", "mask"))
         out = self.model(i0, i1, n0, n1, v0, v1, m0, m1, backward_flow=True)
-        poses = {}
-        for name, attr in POSE_OUTPUTS.items():
-            pose = getattr(out, attr)
-            T_norm = make_transform(pose.R[0].double().cpu().numpy(), pose.t[0].double().cpu().numpy())
-            poses[name] = pair.normalisation.pose_to_raw(T_norm)
-        flow_net = out.flow[0].permute(1, 2, 0).cpu().numpy()
-        return poses, flow_to_full(flow_net, pair.crop, view0.shape)
+        results = []
+        for k, (pair, (view0, _)) in enumerate(zip(prepared, pairs, strict=True)):
+            poses = {}
+            for name, attr in POSE_OUTPUTS.items():
+                pose = getattr(out, attr)
+                T_norm = make_transform(pose.R[k].double().cpu().numpy(), pose.t[k].double().cpu().numpy())
+                poses[name] = pair.normalisation.pose_to_raw(T_norm)
+            flow_net = out.flow[k].permute(1, 2, 0).cpu().numpy()
+            results.append((poses, flow_to_full(flow_net, pair.crop, view0.shape)))
+        return results
 
-    def hypotheses(self, view0: View, view1: View,
-                   methods: tuple[str, ...] = DEFAULT_HYPOTHESES) -> list[PoseHypothesis]:
-        """ICP start poses from the network, best-measured method first."""
-        return self.estimate(view0, view1).hypotheses(methods)
+
+class NetworkHypotheses:
+    """The network's ICP start poses per pair, as `align_sequence` asks for them
+    (`methods` in the order tried). `prepare(pairs)` runs the network on pairs known in
+    advance in batches; a pair asked for afterwards, the same two view objects, takes
+    its estimate from there, any other pair runs alone."""
+
+    def __init__(self, estimator: NetworkPoseEstimator,
+                 methods: tuple[str, ...] = DEFAULT_HYPOTHESES):
+        self.estimator, self.methods = estimator, methods
+        self._ready: dict[tuple[int, int], tuple[View, View, NetworkEstimate]] = {}
+
+    def prepare(self, pairs: Sequence[tuple[View, View]],
+                on_pass: Callable[[int, int], None] | None = None) -> None:
+        estimates = self.estimator.estimate_pairs(pairs, on_pass)
+        # Keyed by identity; the views are kept so that no other view takes their ids.
+        self._ready = {(id(v0), id(v1)): (v0, v1, e) for (v0, v1), e in zip(pairs, estimates, strict=True)}
+
+    def __call__(self, view0: View, view1: View) -> list[PoseHypothesis]:
+        ready = self._ready.pop((id(view0), id(view1)), None)
+        estimate = ready[2] if ready is not None else self.estimator.estimate(view0, view1)
+        return estimate.hypotheses(self.methods)
 
 
 def _network_size(path: Path, metadata: dict[str, str]) -> tuple[int, int]:

@@ -1,9 +1,22 @@
 """NetworkEstimate: the refined pose is computed only when ICP starts from it, and only
-after FPFH + RANSAC."""
+after FPFH + RANSAC; batched passes equal single ones; prepared pairs run no second pass."""
 
 import numpy as np
+import pytest
+import torch
 
-from scanalign.register.network import REFINED, NetworkEstimate
+from scanalign.net.flow2pose import Flow2PoseNet
+from scanalign.net.weights import save_weights
+from scanalign.pipeline import AlignOptions, align_sequence
+from scanalign.register import network
+from scanalign.register.network import (
+    REFINED,
+    NetworkEstimate,
+    NetworkHypotheses,
+    NetworkPoseEstimator,
+)
+from tests.evaluate.conftest import TINY_FLOW, TINY_POSE
+from tests.register.scenes import cached_turntable
 
 
 def _estimate(calls: list) -> NetworkEstimate:
@@ -28,3 +41,59 @@ def test_the_refined_pose_starts_from_procrustes_and_only_when_asked():
 def test_the_refined_pose_alone_is_no_last_resort():
     (refined,) = _estimate([]).hypotheses((REFINED,))
     assert not refined.last_resort  # `align --pose refined` starts ICP from it first
+
+
+@pytest.fixture(scope="module")
+def tiny_estimator(tmp_path_factory) -> NetworkPoseEstimator:
+    """An untrained tiny network: batching must not change what it computes."""
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("weights") / "tiny.safetensors"
+    save_weights(Flow2PoseNet(TINY_FLOW, TINY_POSE), path, {"size": "64x48"})
+    return NetworkPoseEstimator(path)
+
+
+def _pairs(n_views: int = 4):
+    views = cached_turntable(n_views, 45)
+    return [(views[k], views[k + 1]) for k in range(n_views - 1)]
+
+
+def test_a_batched_pass_equals_one_pair_at_a_time(tiny_estimator, monkeypatch):
+    monkeypatch.setattr(network, "PAIRS_PER_PASS", 2)
+    pairs, passes = _pairs(), []
+    batched = tiny_estimator.estimate_pairs(pairs, lambda done, total: passes.append((done, total)))
+    assert passes == [(2, 3), (3, 3)]
+    for (view0, view1), estimate in zip(pairs, batched, strict=True):
+        alone = tiny_estimator.estimate(view0, view1)
+        assert estimate.flow01.shape == (*view0.shape, 2)
+        assert np.allclose(estimate.flow01, alone.flow01, atol=1e-3)
+        for name in ("1step", "3step", "procrustes"):
+            assert np.allclose(estimate.poses[name], alone.poses[name], atol=1e-4)
+    # The pairs differ, so a batch that mixed them up would fail the comparison above.
+    assert not np.allclose(batched[0].poses["3step"], batched[1].poses["3step"], atol=1e-3)
+
+
+def test_prepared_pairs_run_no_second_pass(tiny_estimator, monkeypatch):
+    pairs = _pairs()
+    hypotheses = NetworkHypotheses(tiny_estimator, ("procrustes", "3step"))
+    hypotheses.prepare(pairs[:2])
+    passes = []
+    forward = tiny_estimator._forward
+    monkeypatch.setattr(tiny_estimator, "_forward", lambda chunk: passes.append(len(chunk)) or forward(chunk))
+    first = hypotheses(*pairs[0])
+    assert passes == [] and [h.name for h in first] == ["net-procrustes", "net-3step"]
+    assert np.allclose(first[0].start_pose(), tiny_estimator.estimate(*pairs[0]).poses["procrustes"],
+                       atol=1e-4)
+    passes.clear()
+    hypotheses(*pairs[2])  # not prepared: runs alone
+    hypotheses(*pairs[0])  # taken once: runs again
+    assert passes == [1, 1]
+
+
+def test_align_batches_the_odometry_pairs(tiny_estimator):
+    views = cached_turntable(4, 45)
+    calls = []
+    align_sequence(views, AlignOptions(loop=False, joint=None),
+                   NetworkHypotheses(tiny_estimator), lambda *call: calls.append(call))
+    network_calls = [c for c in calls if c[0] == "network"]
+    assert network_calls and network_calls[-1][1:3] == (3, 3)
+    assert [c[0] for c in calls].index("network") < [c[0] for c in calls].index("pairwise")
