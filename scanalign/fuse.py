@@ -158,4 +158,8 @@ def poisson_mesh(cloud: FusedCloud,
     densities = np.asarray(densities)
     mesh.remove_vertices_by_mask(densities < np.quantile(densities, options.density_quantile))
     mesh.compute_vertex_normals()
+    if mesh.has_vertex_colors():
+        # Poisson's interpolated colours overshoot 1 by rounding; Open3D's PLY writer would
+        # warn on stdout and clamp them.
+        mesh.vertex_colors = o3d.utility.Vector3dVector(np.clip(np.asarray(mesh.vertex_colors), 0.0, 1.0))
     return mesh

@@ -209,6 +209,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     warnings += _joint_warnings(joint)
     t_joint = clock.lap()
     cloud, mesh = _fuse(views, poses, options, progress)
+    warnings += _coarse_voxel_warnings(cloud, clouds[0].size)
     times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, t_joint, clock.lap())
     return AlignResult(
         n_views=len(views), T_world_from_view=poses,
@@ -239,15 +240,19 @@ class _Clock:
         return elapsed
 
 
-def check_views(views: Sequence[View], min_valid_pixels: int) -> None:
-    """InputError unless there are 2+ views, each with enough valid depth pixels."""
+def check_views(views: Sequence[View], min_valid_pixels: int, source: Path | None = None,
+                depth_files: Sequence[Path] | None = None) -> None:
+    """InputError unless there are 2+ views, each with enough valid depth pixels; the
+    messages name `source` (the input) and view k's depth_files[k] when given."""
     if len(views) < 2:
-        raise InputError(f"need at least 2 views to align, got {len(views)}")
+        where = f"{source}: holds" if source is not None else "got"
+        raise InputError(f"{where} {len(views)} view(s); at least 2 are needed to align")
     for k, view in enumerate(views):
         valid = int(view.mask.sum())
         if valid < min_valid_pixels:
-            raise InputError(f"view {k}: only {valid} valid depth pixels, "
-                             f"at least {min_valid_pixels} are needed to register it")
+            name = depth_files[k] if depth_files is not None else f"view {k}"
+            raise InputError(f"{name}: only {valid} valid depth pixels, "
+                             f"at least {min_valid_pixels} are needed to register the view")
 
 
 def _prepare(views: Sequence[View], options: AlignOptions, progress: Progress) -> list[ScanCloud]:
@@ -486,11 +491,13 @@ def _check_aligned(n_views: int, reports, graph: GraphResult,
     if len(graph.T_world_from_view) < 2:
         raise RegistrationError("no pair of views could be registered; " + "; ".join(warnings))
     if left_out:
-        message = (f"views {_ids(left_out)} could not be aligned; keeping the largest "
-                   f"consistently aligned part (views {_ids(sorted(graph.T_world_from_view))})")
+        aligned = _ids(sorted(graph.T_world_from_view))
         if options.strict:
-            raise RegistrationError(message + "; " + "; ".join(warnings))
-        warnings.append(message)
+            raise RegistrationError(f"views {_ids(left_out)} could not be aligned (only views "
+                                    f"{aligned} align together); strict, so nothing is kept: "
+                                    + "; ".join(warnings))
+        warnings.append(f"views {_ids(left_out)} could not be aligned; keeping the largest "
+                        f"consistently aligned part (views {aligned})")
     return tuple(warnings)
 
 
@@ -518,6 +525,18 @@ def _fuse(views, poses: dict[int, np.ndarray], options: AlignOptions, progress):
     mesh = poisson_mesh(cloud, options.mesh) if options.mesh is not None else None
     progress("fuse", 1, 1, f"{len(cloud.points)} points")
     return cloud, mesh
+
+
+COARSE_VOXEL = 0.05
+"""A fusion voxel above this fraction of the object size blurs away the object's shape
+(the automatic one is below 1 %): a sign of a --voxel in the wrong units."""
+
+
+def _coarse_voxel_warnings(cloud: FusedCloud, size: float) -> tuple[str, ...]:
+    if cloud.voxel <= COARSE_VOXEL * size:
+        return ()
+    return (f"the fusion voxel {cloud.voxel:.4g} is {cloud.voxel / size:.0%} of the object's "
+            f"size ({size:.4g} scene units): the cloud keeps only {len(cloud.points)} points",)
 
 
 @dataclass(frozen=True)

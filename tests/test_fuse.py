@@ -86,6 +86,12 @@ class TestFuseViews:
 
 
 class TestPoissonMesh:
+    def test_colours_stay_in_range(self, views, poses):
+        # Saturated per-view colours: Poisson's interpolation overshoots 1 by float error.
+        cloud = fuse_views(views, poses, FuseOptions(color_by="view"))
+        colors = np.asarray(poisson_mesh(cloud, MeshOptions(depth=8)).vertex_colors)
+        assert len(colors) > 0 and colors.min() >= 0.0 and colors.max() <= 1.0
+
     def test_trimmed_surface_near_the_object(self, fused):
         untrimmed = poisson_mesh(fused, MeshOptions(depth=6, density_quantile=0.0))
         mesh = poisson_mesh(fused, MeshOptions(depth=6, density_quantile=0.1))

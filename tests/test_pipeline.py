@@ -274,8 +274,9 @@ class TestUnregisteredPairs:
         assert set(np.unique(result.cloud.view_ids)) == {0, 1}
 
     def test_strict_raises(self, views):
-        with pytest.raises(RegistrationError, match="views 2 could not be aligned"):
+        with pytest.raises(RegistrationError, match="views 2 could not be aligned") as error:
             align_sequence(views, AlignOptions(strict=True))
+        assert "nothing is kept" in str(error.value) and "keeping" not in str(error.value)
 
     def test_nothing_registered_raises(self, views):
         with pytest.raises(RegistrationError, match="no pair"):
@@ -284,7 +285,7 @@ class TestUnregisteredPairs:
 
 class TestBadInput:
     def test_needs_two_views(self, turntable8):
-        with pytest.raises(InputError, match="at least 2 views"):
+        with pytest.raises(InputError, match="1 view.s.; at least 2 are needed"):
             align_sequence(turntable8[:1])
 
     def test_names_a_view_with_too_few_pixels(self, turntable8):
@@ -393,5 +394,16 @@ class TestCheckOutputs:
             check_outputs(AlignOutputs(cloud=tmp_path / "c.ply", preview=source), [source])
 
     def test_same_path_twice(self, tmp_path):
-        with pytest.raises(InputError, match="twice"):
+        with pytest.raises(InputError, match="c.ply: is given as two outputs"):
             check_outputs(AlignOutputs(cloud=tmp_path / "c.ply", mesh=tmp_path / "c.ply"))
+
+    @pytest.mark.parametrize("name", ["depth3.png", "data12.json", "sequence.json", "object.ply"])
+    def test_a_name_the_input_folder_would_read(self, tmp_path, name):
+        source = tmp_path / "depth0.png"
+        source.write_bytes(b"x")
+        with pytest.raises(InputError, match="read as input"):
+            check_outputs(AlignOutputs(cloud=tmp_path / "c.ply", preview=tmp_path / name), [source])
+        # Elsewhere, or under another name, the same output is fine.
+        (tmp_path / "out").mkdir()
+        check_outputs(AlignOutputs(cloud=tmp_path / "out" / name), [source])
+        check_outputs(AlignOutputs(cloud=tmp_path / "fused.ply"), [source])

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from enum import Enum
 from pathlib import Path
@@ -71,15 +72,29 @@ def align_command(
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
     from scanalign.fuse import FuseOptions, MeshOptions
-    from scanalign.pipeline import AlignOptions, AlignOutputs, align_sequence, check_outputs, write_outputs
+    from scanalign.io.outputs import check_suffixes, input_files
+    from scanalign.pipeline import (
+        AlignOptions,
+        AlignOutputs,
+        align_sequence,
+        check_outputs,
+        check_views,
+        write_outputs,
+    )
     from scanalign.register import JointOptions
     from scanalign.turntable import TurntableOptions
 
+    if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
+        raise InputError(f"--voxel {voxel}: must be positive (a size in scene units)")
+    if not (math.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"--depth-scale {depth_scale}: must be positive (raw depth units per metre)")
     outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
-    _check_suffixes(outputs)
-    check_outputs(outputs, _input_files(scans))
+    check_suffixes({"cloud": (output, ".ply"), "mesh": (mesh, ".ply"), "poses": (poses, ".json"),
+                    "pose graph": (pose_graph, ".json"), "preview": (preview, ".png")})
+    check_outputs(outputs, input_files(scans))
     started = time.monotonic()
-    views = _load(scans, depth_scale)
+    views, depth_files = _load(scans, depth_scale)
+    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files)
     estimator = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
@@ -92,27 +107,15 @@ def align_command(
     _summary(result, time.monotonic() - started, outputs)
 
 
-def _check_suffixes(outputs) -> None:
-    wanted = {"cloud": ".ply", "mesh": ".ply", "poses": ".json", "pose_graph": ".json", "preview": ".png"}
-    for name, suffix in wanted.items():
-        path = getattr(outputs, name)
-        if path is not None and Path(path).suffix.lower() != suffix:
-            raise InputError(f"{path}: the {name.replace('_', ' ')} output must end in {suffix}")
-
-
-def _input_files(scans: Path) -> list[Path]:
-    if not scans.exists():
-        raise InputError(f"{scans}: does not exist")
-    return [p for p in scans.rglob("*") if p.is_file()] if scans.is_dir() else [scans]
-
-
 def _load(scans: Path, depth_scale: float):
-    from scanalign.io.rgbd import is_rgbd_recording, read_rgbd_recording
+    """(views, the depth file of each view, for messages)."""
+    from scanalign.io.rgbd import depth_frames, is_rgbd_recording, read_rgbd_recording
     from scanalign.io.sequence import read_sequence
 
     if is_rgbd_recording(scans):
-        return read_rgbd_recording(scans, depth_scale)
-    return read_sequence(scans).views
+        return read_rgbd_recording(scans, depth_scale), depth_frames(scans)
+    sequence = read_sequence(scans)
+    return sequence.views, [scans / f"depth{k}.png" for k in sequence.view_ids]
 
 
 def _estimator(weights: Path | None, methods: tuple[str, ...] | None):

@@ -38,11 +38,12 @@ def eval_command(
     from rich.table import Table as RichTable
 
     from scanalign.evaluate.run import evaluate_path, tables, write_outputs
-    from scanalign.io.outputs import check_output_paths
+    from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
 
     if not gt:
         raise InputError("eval compares with the ground truth: pass --gt")
-    check_output_paths([json_path, markdown, plot])
+    check_suffixes({"JSON": (json_path, ".json"), "markdown": (markdown, ".md"), "plot": (plot, ".png")})
+    check_output_paths([json_path, markdown, plot], input_files(path))
     names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None
     with make_progress() as progress:
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
@@ -50,7 +51,8 @@ def eval_command(
     for table in tables(evaluation):
         rich_table = RichTable(title=table.title, caption=table.note or None, title_justify="left")
         for i, column in enumerate(table.columns):
-            rich_table.add_column(column, justify="left" if i == 0 else "right")
+            # fold, not "…": on a narrow terminal or a pipe every figure stays readable.
+            rich_table.add_column(column, justify="left" if i == 0 else "right", overflow="fold")
         for row in table.rows:
             rich_table.add_row(*row)
         console.print(rich_table)

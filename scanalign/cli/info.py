@@ -20,6 +20,7 @@ def info_command(path: Path = typer.Argument(..., help="A sequence, pair scene o
         _print_dataset(summary)
     if summary.views:
         _print_views(summary)
+        _print_align_problems(summary)
 
 
 def _yes(flag: bool) -> str:
@@ -48,3 +49,16 @@ def _print_views(summary: PathSummary) -> None:
                       f"{v.valid_pixels} ({100 * v.valid_pixels / (v.width * v.height):.0f} %)",
                       f"{v.depth_min:.3f}", f"{v.depth_max:.3f}", _yes(v.has_pose))
     console.print(table)
+
+
+def _print_align_problems(summary: PathSummary) -> None:
+    """What would make `align` refuse the folder, as warnings: info only describes it."""
+    from scanalign.pipeline import AlignOptions
+
+    least = AlignOptions.min_valid_pixels
+    problems = [f"{summary.path / f'depth{v.view_id}.png'}: only {v.valid_pixels} valid depth "
+                f"pixels, align needs at least {least}" for v in summary.views if v.valid_pixels < least]
+    if summary.kind == "sequence" and len(summary.views) < 2:
+        problems.insert(0, f"{summary.path}: holds {len(summary.views)} view(s), align needs at least 2")
+    for problem in problems:
+        console.print(f"[yellow]warning:[/] {problem}", highlight=False, soft_wrap=True)

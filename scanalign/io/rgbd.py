@@ -70,6 +70,11 @@ def _frames(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
 
 
+def depth_frames(folder: Path) -> list[Path]:
+    """The depth images of a recording, in frame order (the order of its views)."""
+    return _frames(Path(folder) / "depth")
+
+
 def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]:
     """Convert a recording into views: range depth (metres), vertex and normal maps.
 
@@ -80,7 +85,7 @@ def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]
     if intrinsic is None:
         raise InputError(f"{folder}: no {' or '.join(_INTRINSIC_NAMES)} camera intrinsic file")
     K, width, height = read_intrinsic(intrinsic)
-    colors, depths = _frames(folder / "color"), _frames(folder / "depth")
+    colors, depths = _frames(folder / "color"), depth_frames(folder)
     if not depths:
         raise InputError(f"{folder / 'depth'}: holds no depth images")
     if len(colors) != len(depths):

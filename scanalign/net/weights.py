@@ -46,7 +46,8 @@ def load_weights(path: Path, model: Flow2PoseNet | None = None,
     """Load a weights file into `model`, or into a new model built from its config.
 
     Raises InputError naming the file when it is missing, truncated, not safetensors,
-    has no scanalign config, or does not match the model's keys and shapes.
+    has no scanalign config, does not match the model's keys and shapes, or holds
+    non-finite values.
     """
     path = Path(path)
     metadata, state = _read(path, tensors=True, device=device)
@@ -56,12 +57,18 @@ def load_weights(path: Path, model: Flow2PoseNet | None = None,
         except (ValueError, TypeError, KeyError) as exc:
             raise InputError(f"{path}: invalid config in its metadata ({exc})") from exc
     _check_matches(path, state, model.state_dict())
+    broken = sorted(k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all())
+    if broken:
+        raise InputError(f"{path}: non-finite values (NaN or inf) in {len(broken)} tensor(s), "
+                         f"e.g. {broken[0]}: a diverged or damaged training")
     model.load_state_dict(state)
     return model.to(device)
 
 
 def _read(path: Path, tensors: bool, device: torch.device | str = "cpu"):
     """(metadata, state dict or None) of a safetensors file, with InputError on any fault."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a weights file")
     if not path.is_file():
         raise InputError(f"{path}: no such weights file")
     try:

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import open3d as o3d
 import pytest
+import torch
 import trimesh
 from typer.testing import CliRunner
 
@@ -96,7 +97,8 @@ def test_fewer_than_two_views(tmp_path):
     folder = tmp_path / "one"
     folder.mkdir()
     write_view(folder, 0, cached_turntable(8, 45.0)[0])
-    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"), "2 views", tmp_path)
+    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"),
+                    f"{folder}: holds 1 view(s); at least 2 are needed", tmp_path)
     assert not (tmp_path / "c.ply").exists()
 
 
@@ -117,6 +119,33 @@ def test_output_would_overwrite_an_input(sequence):
         target.unlink()
 
 
+def test_output_named_like_an_input_file_in_the_input_folder(sequence, tmp_path):
+    # image8.png would not overwrite anything, but would make the folder hold a broken view 8.
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none",
+                           "--preview", sequence / "image8.png"), "read as input", tmp_path)
+    assert not (sequence / "image8.png").exists() and not (tmp_path / "c.ply").exists()
+
+
+def test_the_same_output_twice_is_named(sequence, tmp_path):
+    out = tmp_path / "c.ply"
+    _expect_refusal(_align(sequence, "-o", out, "--mesh", out, "--pose", "none"),
+                    f"{out}: is given as two outputs", tmp_path)
+
+
+@pytest.mark.parametrize("option, value", [("--voxel", "-1"), ("--voxel", "0"), ("--voxel", "nan"),
+                                           ("--depth-scale", "-5"), ("--depth-scale", "inf")])
+def test_bad_numbers(sequence, tmp_path, option, value):
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", option, value),
+                    f"{option} {float(value)}: must be positive", tmp_path)
+    assert not (tmp_path / "c.ply").exists()
+
+
+def test_a_voxel_coarser_than_the_object_is_warned_about(sequence, tmp_path):
+    result = _align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", "--voxel", "5")
+    assert result.exit_code == 0, result.output
+    assert "of the object's size" in result.output and "keeps only" in result.output
+
+
 def test_views_of_different_sizes(sequence, tmp_path):
     import shutil
     folder = tmp_path / "mixed"
@@ -135,7 +164,8 @@ def test_view_with_too_few_valid_pixels(sequence, tmp_path):
     depth[40, 40:45] = view.depth[view.mask][:5]
     # A copy: the cached views are shared with other tests.
     write_view(folder, 2, dataclasses.replace(view, depth=depth))
-    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"), "valid", tmp_path)
+    _expect_refusal(_align(folder, "-o", tmp_path / "c.ply", "--pose", "none"),
+                    f"{folder / 'depth2.png'}: only 5 valid depth pixels", tmp_path)
     assert not (tmp_path / "c.ply").exists()
 
 
@@ -149,3 +179,19 @@ def test_weights_of_another_kind(sequence, tmp_path):
     bad.write_bytes(b"not weights at all")
     _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--weights", bad), "bad.safetensors",
                     tmp_path)
+
+
+def test_weights_folder(sequence, tmp_path):
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--weights", tmp_path),
+                    "is a folder, not a weights file", tmp_path)
+
+
+def test_weights_with_nan(sequence, tmp_path):
+    model = Flow2PoseNet(TINY_FLOW, TINY_POSE)
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    bad = tmp_path / "nan.safetensors"
+    save_weights(model, bad, {"size": "64x48"})
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--weights", bad),
+                    f"{bad}: non-finite values", tmp_path)
+    assert not (tmp_path / "c.ply").exists()

@@ -1,5 +1,6 @@
 """`scanalign info` and the bad inputs every loader refuses (exit 2, one line, no traceback)."""
 
+import dataclasses
 import json
 
 import cv2
@@ -30,6 +31,20 @@ def test_info_summarises_a_sequence(tmp_path):
     assert result.exit_code == 0, result.output
     assert "sequence" in result.output and "views: 3" in result.output
     assert "64x48" in result.output and "ground-truth poses: yes" in result.output
+
+
+def test_info_warns_of_what_align_would_refuse(tmp_path):
+    folder = _sequence(tmp_path / "one", n=1)
+    view = sphere_view(seed=1)
+    depth = np.zeros_like(view.depth)
+    depth[10, 10:15] = view.depth[view.mask][:5]
+    write_view(folder, 1, dataclasses.replace(view, depth=depth))
+    result = _info(folder)
+    assert result.exit_code == 0, result.output
+    assert "depth1.png: only 5 valid depth pixels, align needs at least 500" in result.output
+    assert "warning: " + str(folder / "depth0.png") not in result.output
+    result = _info(_sequence(tmp_path / "single", n=1))
+    assert "holds 1 view(s), align needs at least 2" in result.output
 
 
 def test_version():

@@ -64,3 +64,30 @@ def test_output_folder_missing(pair_dataset, tmp_path):
 def test_missing_path(tmp_path):
     result = run(tmp_path / "nothing", "--gt")
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_outputs_never_overwrite_the_input(turntable):
+    before = {p: p.read_bytes() for p in turntable.iterdir()}
+    for option, name in (("--json", "data1.json"), ("--markdown", "notes.md"), ("--plot", "image0.png")):
+        target = turntable / name
+        if not target.exists():
+            target.write_bytes(b"mine")
+            before[target] = b"mine"
+        result = run(turntable, "--gt", option, target)
+        assert result.exit_code == 2 and "overwrite an input" in result.output, result.output
+    assert {p: p.read_bytes() for p in turntable.iterdir()} == before
+    (turntable / "notes.md").unlink()
+
+
+def test_an_output_named_like_an_input_file_is_refused(turntable):
+    result = run(turntable, "--gt", "--json", turntable / "data9.json")
+    assert result.exit_code == 2 and "read as input" in result.output, result.output
+    assert not (turntable / "data9.json").exists()
+
+
+def test_output_suffixes(pair_dataset, tmp_path):
+    for option, name, suffix in (("--plot", "r.jpg", ".png"), ("--markdown", "r.ply", ".md"),
+                                 ("--json", "r.txt", ".json")):
+        result = run(pair_dataset, "--gt", option, tmp_path / name)
+        assert result.exit_code == 2 and f"must end in {suffix}" in result.output, result.output
+        assert not (tmp_path / name).exists()

@@ -56,7 +56,7 @@ class TestBadFiles:
             load_weights(path)
 
     def test_a_folder(self, tmp_path):
-        with pytest.raises(InputError, match="no such weights file"):
+        with pytest.raises(InputError, match="is a folder, not a weights file"):
             load_weights(tmp_path)
 
     def test_safetensors_without_a_scanalign_config(self, tmp_path):
