@@ -336,7 +336,9 @@ class TestOutputs:
         poses = read_poses(folder / "poses.json")
         assert sorted(poses) == list(range(8))
         for k, T in poses.items():
-            np.testing.assert_allclose(T, result.T_world_from_view[k], atol=1e-12)
+            # 10 significant digits of the matrix's largest entry (io.pointcloud).
+            scale = np.abs(result.T_world_from_view[k]).max()
+            np.testing.assert_allclose(T, result.T_world_from_view[k], rtol=0, atol=1e-9 * scale)
         report = json.loads((folder / "poses.json").read_text())
         pair = report["pairs"][0]
         assert (pair["source"], pair["target"], pair["kind"]) == (0, 1, "odometry")

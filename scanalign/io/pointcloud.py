@@ -5,6 +5,8 @@ renamed, so a failed write leaves nothing behind.
 Poses JSON: {"convention": ..., "world": ..., "views": [{"view": k,
 "T_world_from_view": 4x4 rows or null}], "pairs": [one object per pair report]}, where
 T_world_from_view maps view-k camera points to world points (X_world = T X_cam_k).
+Both JSON outputs keep 10 significant digits of each matrix's largest entry (and of each
+number): the same input writes the same bytes.
 """
 
 from __future__ import annotations
@@ -25,6 +27,10 @@ if TYPE_CHECKING:
     from scanalign.pipeline import PairReport
 
 CONVENTION = "T_world_from_view maps view camera points to world points: X_world = T X_cam"
+SIGNIFICANT_DIGITS = 10
+"""Digits the JSON outputs keep of each matrix (and number). Open3D's multi-threaded ICP
+sums in no fixed order, so two runs differ by about 1e-15; at 10 digits their files are
+the same."""
 
 
 def write_point_cloud(path: Path, cloud: o3d.geometry.PointCloud) -> None:
@@ -44,7 +50,7 @@ def write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
 def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGraph) -> None:
     """The Open3D pose graph JSON (nodes: T_world_from_view; edges: T_target_from_source)."""
     with atomic_path(Path(path)) as tmp:
-        o3d.io.write_pose_graph(str(tmp), pose_graph)  # returns None, success or not
+        o3d.io.write_pose_graph(str(tmp), _rounded_graph(pose_graph))  # returns None, success or not
         if tmp.stat().st_size == 0:
             raise OSError(f"{path}: Open3D could not write the pose graph")
 
@@ -69,16 +75,43 @@ def read_poses(path: Path) -> dict[int, np.ndarray]:
         raise InputError(f"{path}: not a readable poses report ({err})") from None
 
 
+def _rounded(values) -> np.ndarray:
+    """The numbers rounded to SIGNIFICANT_DIGITS digits of the largest of them: a matrix's
+    entries that should be 0 hold noise at that scale, not at their own."""
+    values = np.asarray(values, dtype=np.float64)
+    finite = np.abs(values[np.isfinite(values)])
+    if finite.size == 0 or finite.max() == 0:
+        return values
+    decimals = SIGNIFICANT_DIGITS - 1 - int(np.floor(np.log10(finite.max())))
+    return np.round(values, decimals) + 0.0  # + 0.0 turns -0.0 into 0.0
+
+
+def _rounded_graph(graph: o3d.pipelines.registration.PoseGraph) -> o3d.pipelines.registration.PoseGraph:
+    """A copy of the graph with every pose, transformation and information matrix rounded."""
+    reg = o3d.pipelines.registration
+    copy = reg.PoseGraph()
+    for node in graph.nodes:
+        copy.nodes.append(reg.PoseGraphNode(_rounded(node.pose)))
+    for edge in graph.edges:
+        copy.edges.append(reg.PoseGraphEdge(edge.source_node_id, edge.target_node_id,
+                                            _rounded(edge.transformation), _rounded(edge.information),
+                                            edge.uncertain, _rounded([edge.confidence])[0]))
+    return copy
+
+
 def _jsonable(value):
-    """Dataclasses, arrays, tuples and numpy scalars -> JSON-ready values."""
+    """Dataclasses, arrays, tuples and numpy scalars -> JSON-ready values, floats rounded
+    to SIGNIFICANT_DIGITS."""
     if dataclasses.is_dataclass(value):
         return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _rounded(value).tolist() if value.dtype.kind == "f" else value.tolist()
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
+    if isinstance(value, float):
+        return float(_rounded([value])[0])
     return value
 
 

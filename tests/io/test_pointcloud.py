@@ -1,0 +1,43 @@
+"""The JSON outputs keep 10 significant digits: runs that differ by Open3D's summation
+order (about 1e-15) write the same bytes, and the poses read back as written."""
+
+import numpy as np
+import open3d as o3d
+
+from scanalign.geometry.transforms import axis_angle_to_matrix, make_transform
+from scanalign.io.pointcloud import read_poses, write_pose_graph, write_poses
+
+
+def _pose(noise: float) -> np.ndarray:
+    T = make_transform(axis_angle_to_matrix(np.array([0.3, 1.0, 0.2]), 0.7), np.array([0.12, -0.5, 2.0]))
+    return T + noise * np.eye(4)
+
+
+def _graph(noise: float) -> o3d.pipelines.registration.PoseGraph:
+    reg = o3d.pipelines.registration
+    graph = reg.PoseGraph()
+    graph.nodes.append(reg.PoseGraphNode(np.eye(4)))
+    graph.nodes.append(reg.PoseGraphNode(_pose(noise)))
+    graph.edges.append(reg.PoseGraphEdge(0, 1, _pose(noise), 1e4 * np.eye(6) + noise, False, 1.0))
+    return graph
+
+
+def test_poses_that_differ_by_rounding_noise_write_the_same_file(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    write_poses(a, 2, {0: np.eye(4), 1: _pose(0.0)}, [], "camera frame of view 0")
+    write_poses(b, 2, {0: np.eye(4), 1: _pose(2e-15)}, [], "camera frame of view 0")
+    assert a.read_bytes() == b.read_bytes()
+    assert np.allclose(read_poses(a)[1], _pose(0.0), rtol=0, atol=1e-9)
+    c = tmp_path / "c.json"
+    write_poses(c, 2, {0: np.eye(4), 1: _pose(1e-6)}, [], "camera frame of view 0")
+    assert c.read_bytes() != a.read_bytes()  # a real difference still shows
+
+
+def test_pose_graphs_that_differ_by_rounding_noise_write_the_same_file(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    write_pose_graph(a, _graph(0.0))
+    write_pose_graph(b, _graph(2e-15))
+    assert a.read_bytes() == b.read_bytes()
+    back = o3d.io.read_pose_graph(str(a))
+    assert len(back.nodes) == 2 and len(back.edges) == 1
+    assert np.allclose(back.nodes[1].pose, _pose(0.0), rtol=0, atol=1e-9)
