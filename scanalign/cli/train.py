@@ -49,6 +49,8 @@ def train_command(
         help="Share of the steps over which the curriculum widens.")] = 0.5,
     detach_fraction: Annotated[float, typer.Option(
         help="Share of the first steps in which the pose losses do not reach the flow.")] = 0.5,
+    freeze_flow: Annotated[bool, typer.Option(
+        help="Train the pose heads only: INV-Net keeps the weights of --init.")] = False,
 ) -> None:
     """Train INV-Net and the pose heads (launch with torchrun for several processes)."""
     from scanalign.errors import InputError
@@ -69,7 +71,8 @@ def train_command(
                       checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
                       resume=resume, init=init, device=device,
                       curriculum_start_deg=curriculum_start or None,
-                      curriculum_fraction=curriculum_fraction, detach_fraction=detach_fraction)
+                      curriculum_fraction=curriculum_fraction, detach_fraction=detach_fraction,
+                      freeze_flow=freeze_flow)
     with make_progress() as progress:
         run = train(cfg, ProgressCallback(progress))
     console.print(f"trained {steps} steps; weights in {run / 'best.safetensors'} and "

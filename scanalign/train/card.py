@@ -187,6 +187,13 @@ def _lineage_lines(card: dict) -> list[str]:
     return lines
 
 
+def _flow_training(cfg: dict) -> str:
+    if cfg.get("freeze_flow"):
+        return "the flow network frozen (only the pose heads trained)"
+    return (f"flow detached from the pose losses for the first "
+            f"{int(cfg['detach_fraction'] * 100)} % of the steps")
+
+
 def card_markdown(card: dict, benchmark: str = "") -> str:
     """The card as a README: how the weights were made and what they measured."""
     dataset, cfg, val = card["dataset"], card["train_config"], card["validation_at_best_step"]
@@ -200,8 +207,7 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
         "## How they were made", "", "```", *card["commands"], "```", "",
         f"- data: {counts}; train split `{json.dumps(train_split)}`",
         f"- network resolution {card['network_size']}, batch {cfg['batch_size']}, peak lr {cfg['lr']}, "
-        f"seed {cfg['seed']}, flow detached from the pose losses for the first "
-        f"{int(cfg['detach_fraction'] * 100)} % of the steps; {_curriculum(cfg)}",
+        f"seed {cfg['seed']}, {_flow_training(cfg)}; {_curriculum(cfg)}",
         f"- steps trained: {card['steps_trained']}; these weights are the best validation at step "
         f"{card['best_step']} (lowest 3 Step AE on {cfg['val_pairs']} test pairs of unseen objects)",
         f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "

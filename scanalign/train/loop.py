@@ -53,6 +53,7 @@ class TrainConfig:
     threads: int = 0
     resume: bool = False
     init: Path | None = None
+    freeze_flow: bool = False
     device: str = "auto"
     flow: InvNetConfig = field(default_factory=InvNetConfig)
     pose: PoseNetConfig = field(default_factory=PoseNetConfig)
@@ -123,8 +124,13 @@ class Trainer:
             # Fine-tuning: the weights of an earlier run, a fresh optimizer and schedule.
             load_weights(cfg.init, self.model, self.ctx.device)
             self.init_sha256 = weights_sha256(cfg.init)
-        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr,
-                                           weight_decay=cfg.weight_decay)
+        if cfg.freeze_flow:
+            if cfg.init is None:
+                raise InputError("freezing the flow network needs weights to start from (--init)")
+            # Only the pose heads learn; INV-Net then needs no backward pass either.
+            self.model.flow_net.requires_grad_(False)
+        self.optimizer = torch.optim.AdamW([p for p in self.model.parameters() if p.requires_grad],
+                                           lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: learning_rate_factor(s, cfg))
         self.step = 0
@@ -199,7 +205,7 @@ class Trainer:
 
     def _train_step(self, batch: dict) -> dict[str, float]:
         device = self.ctx.device
-        detach = self.step < self.cfg.detach_fraction * self.cfg.steps
+        detach = self.cfg.freeze_flow or self.step < self.cfg.detach_fraction * self.cfg.steps
         output = self.net(**network_inputs(batch, device), detach_flow=detach)
         batch = {key: value.to(device) for key, value in batch.items()}
         loss = flow2pose_loss(output, loss_target(batch), LossWeights())

@@ -153,3 +153,20 @@ def test_a_scene_without_flow_is_refused(tiny_dataset, tmp_path):
     (data / "train" / "00001" / "flow0.png").unlink()
     with pytest.raises(InputError, match="00001.*flow0.png"):
         PairDataset(data, "train", (64, 48))[1]
+
+
+def test_a_frozen_flow_trains_only_the_pose_heads(tiny_dataset, tmp_path):
+    first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=2))
+    frozen = train(tiny_config(tiny_dataset, tmp_path / "frozen", steps=3, lr=2e-3, warmup_steps=1,
+                               init=first / "last.safetensors", freeze_flow=True))
+    start, end = load_file(first / "last.safetensors"), load_file(frozen / "last.safetensors")
+    flow = [k for k in start if k.startswith("flow_net.")]
+    pose = [k for k in start if not k.startswith("flow_net.")]
+    assert flow and pose
+    assert all(torch.equal(start[k], end[k]) for k in flow)
+    assert not all(torch.equal(start[k], end[k]) for k in pose)
+
+
+def test_a_frozen_flow_needs_weights_to_start_from(tiny_dataset, tmp_path):
+    with pytest.raises(InputError, match="--init"):
+        train(tiny_config(tiny_dataset, tmp_path / "run", steps=1, freeze_flow=True))
