@@ -12,7 +12,8 @@ from scanalign.io.describe import PathSummary, depth_span, describe
 
 
 @handle_errors
-def info_command(path: Path = typer.Argument(..., help="A sequence, pair scene or dataset folder.")):
+def info_command(path: Path = typer.Argument(
+        ..., help="A sequence, pair scene or dataset folder, or an RGB-D recording.")):
     """Describe views, resolution, valid pixels, depth range and what ground truth is there."""
     summary = describe(path)
     console.print(f"[bold]{summary.path}[/]: {summary.kind}")

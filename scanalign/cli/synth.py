@@ -24,7 +24,8 @@ def parse_size(size: str) -> tuple[int, int]:
 
 @handle_errors
 def synth_command(
-    out: Annotated[Path, typer.Argument(help="Dataset folder (gets <split>/00000 ...).")],
+    out: Annotated[Path, typer.Argument(
+        help="Dataset folder (gets <split>/00000 ...), or with --sequence the sequence folder.")],
     split: Annotated[str | None, typer.Option(
         help="train or test (disjoint objects); default train, test for --sequence.")] = None,
     count: Annotated[int, typer.Option(help="Pair scenes in the split.")] = 1000,

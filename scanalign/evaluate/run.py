@@ -39,6 +39,8 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
     if methods:
         raise InputError(f"{path}: --methods applies to pair datasets; a sequence is aligned "
                          "by `align` (with the network when weights are found)")
+    if limit is not None:
+        raise InputError(f"{path}: --limit applies to pair datasets; a sequence is evaluated whole")
     return evaluate_sequence(path, weights, seed, progress=progress)
 
 

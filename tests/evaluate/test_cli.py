@@ -91,3 +91,8 @@ def test_output_suffixes(pair_dataset, tmp_path):
         result = run(pair_dataset, "--gt", option, tmp_path / name)
         assert result.exit_code == 2 and f"must end in {suffix}" in result.output, result.output
         assert not (tmp_path / name).exists()
+
+
+def test_limit_is_refused_for_a_sequence(turntable):
+    result = run(turntable, "--gt", "--limit", "2")
+    assert result.exit_code == 2 and "--limit applies to pair datasets" in result.output
