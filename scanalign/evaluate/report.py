@@ -188,15 +188,20 @@ def all_views_within(evaluation: SequenceEvaluation, within_deg: float) -> bool:
     return bool(np.all(view_errors_deg([evaluation]) < within_deg))
 
 
+def _by_step_and_pipeline(evaluations: Sequence[SequenceEvaluation]):
+    """((turntable step, pipeline name), its evaluations), by step, then name."""
+    groups: dict[tuple[float, str], list[SequenceEvaluation]] = {}
+    for e in evaluations:
+        groups.setdefault((turntable_step_deg(e.n_views), e.estimator), []).append(e)
+    return sorted(groups.items(), key=lambda item: item[0])
+
+
 def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0) -> Table:
     """Per turntable step and pipeline (network or classical), over the sequences: views
     within `within_deg` of the ground truth, sequences with every view within it, the
     median view rotation error and the median time of `align`."""
-    groups: dict[tuple[float, str], list[SequenceEvaluation]] = {}
-    for e in evaluations:
-        groups.setdefault((turntable_step_deg(e.n_views), e.estimator), []).append(e)
     rows = []
-    for (step, name), group in sorted(groups.items(), key=lambda item: (item[0][0], item[0][1])):
+    for (step, name), group in _by_step_and_pipeline(evaluations):
         errors = view_errors_deg(group)
         within = int(np.sum(errors < within_deg))
         all_within = sum(all_views_within(e, within_deg) for e in group)
@@ -228,11 +233,8 @@ def method_family(method: str) -> str:
 def pair_methods_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
     """Per turntable step and pipeline: how many of the registered pairs (odometry and
     loop edges) each kind of start pose registered, and how many pairs none did."""
-    groups: dict[tuple[float, str], list[SequenceEvaluation]] = {}
-    for e in evaluations:
-        groups.setdefault((turntable_step_deg(e.n_views), e.estimator), []).append(e)
     rows = []
-    for (step, name), group in sorted(groups.items()):
+    for (step, name), group in _by_step_and_pipeline(evaluations):
         pairs = [p for e in group for p in e.pairs]
         counts = {family: 0 for family in METHOD_FAMILIES}
         for p in pairs:
