@@ -140,6 +140,7 @@ class AlignResult:
     same before the pose-graph optimisation;
     pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i]; the
     aligned views' nodes carry their final poses;
+    loop_closed: a loop edge (last -> first) registered and kept by the pose graph;
     loop_correction_deg: the largest rotation the optimisation applied to a view;
     joint: what the joint refinement moved and held (None when off);
     turntable_step: the step common to most pairs, None when there is none;
@@ -214,7 +215,8 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     return AlignResult(
         n_views=len(views), T_world_from_view=poses,
         T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
-        pose_graph=graph.pose_graph, pose_graph_views=graph.views, loop_closed=loop,
+        pose_graph=graph.pose_graph, pose_graph_views=graph.views,
+        loop_closed=any(r.kind == "loop" and r.registered and not r.pruned for r in reports),
         loop_correction_deg=_correction(graph), joint=joint, turntable_step=step, rechecked=rechecked,
         object_size=clouds[0].size,
         world=_world_name(views, graph.root, options), times=times, warnings=warnings)
@@ -260,6 +262,7 @@ def _prepare(views: Sequence[View], options: AlignOptions, progress: Progress) -
     check_views(views, options.min_valid_pixels)
     size = float(np.median([object_size(v.points()) for v in views]))
     clouds = []
+    progress("prepare", 0, len(views), "")
     for k, view in enumerate(views):
         clouds.append(ScanCloud.from_view(view, size))
         progress("prepare", k + 1, len(views), f"view {k}")
@@ -286,8 +289,10 @@ def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list
     total = len(views) - 1
     prepare = getattr(estimator, "prepare", None)
     if prepare is not None:
+        progress("network", 0, total, "")
         prepare([(views[k], views[k + 1]) for k in range(total)],
                 lambda done, count: progress("network", done, count, f"{done}/{count} pairs"))
+    progress("pairwise", 0, total, "")
     for k in range(total):
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
         result = register_pair(clouds[k], clouds[k + 1], hypotheses, options.register)
@@ -372,6 +377,8 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
     redo = [i for i in candidates if not pairs[i][1].ok or (
         overrules and not step.contains(pairs[i][1].T_1_from_0, size, options.turntable))]
     pairs = list(pairs)
+    if redo:
+        progress("turntable", 0, len(redo), "")
     for done, i in enumerate(redo):
         (s, t, kind), result = pairs[i]
         result = _with_step(result, clouds[s], clouds[t], step, options)
@@ -411,6 +418,8 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
         wanted.append((n - 1, 0, "loop"))
     chained = chain_poses(_edges(pairs), 0, np.eye(4))
     closures = []
+    if wanted:
+        progress("loop closure", 0, len(wanted), "")
     for i, (s, t, kind) in enumerate(wanted):
         start = None
         if s in chained and t in chained:

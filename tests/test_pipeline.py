@@ -140,6 +140,12 @@ class TestAlignSequence:
         last = {c[0]: c for c in calls}
         assert all(done == total for _, done, total, _ in last.values())
         assert last["pairwise"][1:3] == (7, 7)
+        # Each stage opens before its first item, so its elapsed time counts the item.
+        first = {}
+        for stage, done, total, _ in calls:
+            first.setdefault(stage, (done, total))
+        assert first["prepare"] == (0, 8) and first["pairwise"] == (0, 7)
+        assert all(done == 0 for done, _ in first.values())
 
     def test_network_hypotheses_are_used(self):
         views = cached_turntable(4, 45)
@@ -272,6 +278,15 @@ class TestUnregisteredPairs:
         assert any(w.startswith("pair 1->2 (odometry) not registered") for w in result.warnings)
         assert [p.registered for p in result.pairs] == [True, False]
         assert set(np.unique(result.cloud.view_ids)) == {0, 1}
+
+    def test_a_failed_loop_edge_does_not_close_the_loop(self):
+        views = [*cached_turntable(3, 30), torus_view()]
+        result = align_sequence(views, AlignOptions(loop=True, turntable=None))
+        loop = [p for p in result.pairs if p.kind == "loop"]
+        assert [(p.source, p.target, p.registered) for p in loop] == [(3, 0, False)]
+        assert not result.loop_closed
+        closed = align_sequence(views[:3], AlignOptions(loop=True, turntable=None))
+        assert closed.loop_closed
 
     def test_strict_raises(self, views):
         with pytest.raises(RegistrationError, match="views 2 could not be aligned") as error:

@@ -47,9 +47,27 @@ def handle_errors(command: Callable) -> Callable:
     return wrapper
 
 
+class StageProgress(Progress):
+    """A Progress that shows itself from its first task on: a command that fails before
+    any work prints its one error line and nothing else (a stopped display with no task
+    would leave an empty line)."""
+
+    def start(self) -> None:
+        """Deferred to the first add_task."""
+
+    def add_task(self, *args, **kwargs):
+        if not self.live.is_started:
+            super().start()
+        return super().add_task(*args, **kwargs)
+
+    def stop(self) -> None:
+        if self.live.is_started:
+            super().stop()
+
+
 def make_progress() -> Progress:
     """A rich progress bar with count, elapsed and remaining time."""
-    return Progress(
+    return StageProgress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),

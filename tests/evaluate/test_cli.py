@@ -96,3 +96,5 @@ def test_output_suffixes(pair_dataset, tmp_path):
 def test_limit_is_refused_for_a_sequence(turntable):
     result = run(turntable, "--gt", "--limit", "2")
     assert result.exit_code == 2 and "--limit applies to pair datasets" in result.output
+    # Refused inside the progress display, which never showed: one line, no blank one.
+    assert len(result.output.splitlines()) == 1, result.output
