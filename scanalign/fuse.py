@@ -152,9 +152,11 @@ def poisson_mesh(cloud: FusedCloud,
                  options: MeshOptions | None = None) -> o3d.geometry.TriangleMesh:
     """A watertight Poisson surface of the cloud, with its low-density vertices removed."""
     options = options or MeshOptions()
+    # One thread: with several, the octree's order varies and a run can differ from the
+    # next by a triangle; one is as fast here (2.7-3.9 s either way at depth 8, 8 views).
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            cloud.to_open3d(), depth=options.depth)
+            cloud.to_open3d(), depth=options.depth, n_threads=1)
     densities = np.asarray(densities)
     mesh.remove_vertices_by_mask(densities < np.quantile(densities, options.density_quantile))
     mesh.compute_vertex_normals()

@@ -31,7 +31,7 @@ from scanalign.graph import (
 )
 from scanalign.io.outputs import check_output_paths
 from scanalign.io.png import write_png
-from scanalign.io.pointcloud import write_mesh, write_point_cloud, write_pose_graph, write_poses
+from scanalign.io.pointcloud import rounded, write_mesh, write_point_cloud, write_pose_graph, write_poses
 from scanalign.preview import preview_image
 from scanalign.register import (
     JointOptions,
@@ -591,6 +591,9 @@ def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutp
 def render_preview(result: AlignResult, views: Sequence[View]) -> np.ndarray:
     """(H, W, 3) uint8: the aligned views, before (all at the root's pose, uncorrected)
     and after alignment."""
-    root = min(result.T_world_from_view)
-    before = {k: result.T_world_from_view[root] for k in range(result.n_views)}
-    return preview_image(views, before, result.T_world_from_view)
+    # The poses as poses.json holds them: the last digits vary from run to run (ICP's
+    # threads) and would move a pixel's shade.
+    after = {k: rounded(T) for k, T in result.T_world_from_view.items()}
+    root = min(after)
+    before = {k: after[root] for k in range(result.n_views)}
+    return preview_image(views, before, after)

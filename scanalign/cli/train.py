@@ -16,6 +16,8 @@ DEFAULT_RUN = Path("runs/flow2pose")
 RENDER_TRAIN_PAIRS = 12000
 RENDER_TEST_PAIRS = 400
 RENDER_ANGLES = (10.0, 100.0)
+MIN_SIZE = 32
+DEVICES = ("auto", "cpu", "cuda")
 
 
 @handle_errors
@@ -60,7 +62,13 @@ def train_command(
         raise InputError("--steps and --batch-size must be positive")
     if curriculum_start < 0 or not 0 <= curriculum_fraction <= 1 or not 0 <= detach_fraction <= 1:
         raise InputError("--curriculum-start must be >= 0, the fractions in [0, 1]")
+    _check_options(lr=lr, val_every=val_every, val_pairs=val_pairs, train_pairs=train_pairs,
+                   checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
+                   device=device, out=out)
     width, height = parse_size(size)
+    if min(width, height) < MIN_SIZE:
+        raise InputError(f"--size {size}: the network needs at least {MIN_SIZE} pixels each way "
+                         "(its coarsest level is 1/32 of the image)")
     if not (data / "train").is_dir():
         if not render:
             raise InputError(f"{data / 'train'}: no training data (drop --no-render to render it)")
@@ -77,6 +85,32 @@ def train_command(
         run = train(cfg, ProgressCallback(progress))
     console.print(f"trained {steps} steps; weights in {run / 'best.safetensors'} and "
                   f"{run / 'last.safetensors'}, metrics in {run / 'metrics.jsonl'}")
+
+
+def _check_options(*, lr: float, val_every: int, val_pairs: int, train_pairs: int | None,
+                   checkpoint_minutes: float, workers: int, threads: int, device: str,
+                   out: Path) -> None:
+    """InputError for the first option value training cannot use."""
+    import math
+
+    import torch
+
+    from scanalign.errors import InputError
+
+    if not (math.isfinite(lr) and lr > 0):
+        raise InputError(f"--lr {lr}: must be a positive number")
+    if val_every < 1 or val_pairs < 1 or (train_pairs is not None and train_pairs < 1):
+        raise InputError("--val-every, --val-pairs and --train-pairs must be at least 1")
+    if not (math.isfinite(checkpoint_minutes) and checkpoint_minutes >= 0):
+        raise InputError(f"--checkpoint-minutes {checkpoint_minutes}: must be 0 (every step) or more")
+    if workers < 0 or threads < 0:
+        raise InputError("--workers and --threads must be 0 or more")
+    if device.split(":")[0] not in DEVICES:
+        raise InputError(f"--device {device}: expected one of {', '.join(DEVICES)} (or cuda:N)")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(f"--device {device}: this torch build sees no CUDA device")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file, not a run folder")
 
 
 def _render_default_dataset(data: Path, width: int, height: int, seed: int) -> None:

@@ -75,7 +75,7 @@ def read_poses(path: Path) -> dict[int, np.ndarray]:
         raise InputError(f"{path}: not a readable poses report ({err})") from None
 
 
-def _rounded(values) -> np.ndarray:
+def rounded(values) -> np.ndarray:
     """The numbers rounded to SIGNIFICANT_DIGITS digits of the largest of them: a matrix's
     entries that should be 0 hold noise at that scale, not at their own."""
     values = np.asarray(values, dtype=np.float64)
@@ -91,11 +91,11 @@ def _rounded_graph(graph: o3d.pipelines.registration.PoseGraph) -> o3d.pipelines
     reg = o3d.pipelines.registration
     copy = reg.PoseGraph()
     for node in graph.nodes:
-        copy.nodes.append(reg.PoseGraphNode(_rounded(node.pose)))
+        copy.nodes.append(reg.PoseGraphNode(rounded(node.pose)))
     for edge in graph.edges:
         copy.edges.append(reg.PoseGraphEdge(edge.source_node_id, edge.target_node_id,
-                                            _rounded(edge.transformation), _rounded(edge.information),
-                                            edge.uncertain, _rounded([edge.confidence])[0]))
+                                            rounded(edge.transformation), rounded(edge.information),
+                                            edge.uncertain, rounded([edge.confidence])[0]))
     return copy
 
 
@@ -105,13 +105,13 @@ def _jsonable(value):
     if dataclasses.is_dataclass(value):
         return {f.name: _jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, np.ndarray):
-        return _rounded(value).tolist() if value.dtype.kind == "f" else value.tolist()
+        return rounded(value).tolist() if value.dtype.kind == "f" else value.tolist()
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     if isinstance(value, np.generic):
         value = value.item()
     if isinstance(value, float):
-        return float(_rounded([value])[0])
+        return float(rounded([value])[0])
     return value
 
 

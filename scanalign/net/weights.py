@@ -31,7 +31,19 @@ def save_weights(model: Flow2PoseNet, path: Path, info: dict[str, str] | None = 
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     metadata = {**(info or {}), "format": FORMAT,
                 "config": json.dumps(config_to_dict(model.flow_config, model.pose_config))}
-    write_bytes(Path(path), save(tensors, metadata=metadata))
+    write_bytes(Path(path), _sorted_header(save(tensors, metadata=metadata)))
+
+
+def _sorted_header(data: bytes) -> bytes:
+    """The safetensors file with its JSON header's keys sorted: safetensors writes the
+    metadata in a hash map's order, which varies from run to run, so the same weights
+    would not give the same bytes. The header stays space-padded to 8 bytes, as the
+    format asks."""
+    length = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8:8 + length])
+    text = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    text += b" " * (-len(text) % 8)
+    return len(text).to_bytes(8, "little") + text + data[8 + length:]
 
 
 def read_metadata(path: Path) -> dict[str, str]:

@@ -7,12 +7,16 @@ Run: python -m scanalign.synth.contact_sheet DATASET/train out.png [--pairs 6]
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from scanalign.errors import InputError
+from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
 from scanalign.io.pairs import read_pair
+from scanalign.io.png import write_png
 from scanalign.scan import FlowField, PairScene
 
 COLUMNS = ("image 0", "image 1", "depth 0", "normals 0", "flow 0->1", "dense flow 0->1")
@@ -66,21 +70,36 @@ def contact_sheet(folders: list[Path]) -> np.ndarray:
     return np.concatenate([header, sheet], axis=0)
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("split_folder", type=Path, help="a split folder of pair scenes")
     parser.add_argument("out", type=Path, help="PNG to write")
     parser.add_argument("--pairs", type=int, default=6)
     parser.add_argument("--first", type=int, default=0)
     args = parser.parse_args(argv)
-    folders = sorted(p for p in args.split_folder.iterdir() if p.is_dir() and p.name.isdigit())
-    folders = folders[args.first:args.first + args.pairs]
+    try:
+        written = write_contact_sheet(args.split_folder, args.out, args.first, args.pairs)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out} ({written} pairs)")
+    return 0
+
+
+def write_contact_sheet(split_folder: Path, out: Path, first: int, count: int) -> int:
+    """The sheet of pair scenes first .. first + count - 1 of `split_folder`, written to
+    `out` (a PNG that is no input); returns how many pairs it shows."""
+    check_suffixes({"contact sheet": (out, ".png")})
+    check_output_paths([out], input_files(split_folder))
+    if not split_folder.is_dir():
+        raise InputError(f"{split_folder}: is not a folder of pair scenes")
+    folders = sorted(p for p in split_folder.iterdir() if p.is_dir() and p.name.isdigit())
+    folders = folders[max(first, 0):max(first, 0) + max(count, 0)]
     if not folders:
-        raise SystemExit(f"{args.split_folder}: no pair scenes")
-    sheet = contact_sheet(folders)
-    cv2.imwrite(str(args.out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
-    print(f"wrote {args.out} ({len(folders)} pairs)")
+        raise InputError(f"{split_folder}: no pair scenes to show")
+    write_png(out, contact_sheet(folders))
+    return len(folders)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -36,7 +36,7 @@ def save_checkpoint(folder: Path, model, optimizer, scheduler, step: int,
 def load_checkpoint(folder: Path) -> dict:
     path = Path(folder) / CHECKPOINT_FILE
     if not path.is_file():
-        raise InputError(f"{path}: no checkpoint to resume from")
+        raise InputError(f"{path}: no checkpoint to resume from (start without --resume)")
     try:
         return torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # torch raises many kinds for a damaged file

@@ -21,7 +21,7 @@ from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.losses import LossWeights, flow2pose_loss
 from scanalign.net.weights import load_weights, save_weights, weights_sha256
-from scanalign.train.checkpoint import load_checkpoint, save_checkpoint
+from scanalign.train.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_checkpoint
 from scanalign.train.data import PairDataset, network_inputs
 from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
 from scanalign.train.sampler import StepBatchSampler
@@ -138,8 +138,12 @@ class Trainer:
         cfg.out.mkdir(parents=True, exist_ok=True)
         if cfg.resume:
             self._resume()
-        elif (cfg.out / LOG_FILE).exists():
+        elif (cfg.out / CHECKPOINT_FILE).exists():
             raise InputError(f"{cfg.out}: holds a previous run; pass --resume or another --out")
+        elif self.ctx.is_main:
+            # A run that stopped before its first checkpoint left nothing to resume: its
+            # log would only mix with this run's.
+            (cfg.out / LOG_FILE).unlink(missing_ok=True)
         self.net = self.model
         if self.ctx.world_size > 1:
             self.net = DistributedDataParallel(self.model)

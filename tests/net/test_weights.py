@@ -36,6 +36,14 @@ class TestRoundTrip:
                            model.pose_heads.one_step.regressor.fc[0].weight)
         assert read_metadata(path)["step"] == "12"
 
+    def test_the_same_weights_give_the_same_bytes(self, tmp_path):
+        model = small_model(seed=1)
+        info = {f"key{k}": str(k) for k in range(8)}
+        save_weights(model, tmp_path / "a.safetensors", info)
+        save_weights(model, tmp_path / "b.safetensors", dict(reversed(info.items())))
+        assert (tmp_path / "a.safetensors").read_bytes() == (tmp_path / "b.safetensors").read_bytes()
+        assert read_metadata(tmp_path / "b.safetensors")["key3"] == "3"
+
 
 class TestBadFiles:
     def test_missing_file(self, tmp_path):

@@ -68,6 +68,17 @@ def test_a_second_run_into_the_same_folder_is_refused(tiny_dataset, tmp_path):
         train(tiny_config(tiny_dataset, tmp_path / "run", steps=1))
 
 
+def test_a_run_stopped_before_its_first_checkpoint_starts_again(tiny_dataset, tmp_path):
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=3, checkpoint_minutes=1e3)
+    with pytest.raises(_Killed):
+        train(cfg, progress=_kill_at(2))
+    assert not (cfg.out / "last.pt").exists() and (cfg.out / "metrics.jsonl").exists()
+    train(cfg)
+    assert sorted(_losses(cfg.out)) == [1, 2, 3]  # the stopped run's records are gone
+    with pytest.raises(InputError, match="no checkpoint to resume from"):
+        train(tiny_config(tiny_dataset, tmp_path / "other", steps=1, resume=True))
+
+
 def test_init_starts_from_given_weights(tiny_dataset, tmp_path):
     first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=3))
     # lr 0: one step leaves the weights as they were loaded.
@@ -128,6 +139,32 @@ def test_train_cli_refuses_a_malformed_scene(tiny_dataset, tmp_path):
                                       "--workers", "0"])
     assert result.exit_code == 2
     assert "00000" in result.output and "depth0.png" in result.output
+
+
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--lr", "-1", "--lr -1.0: must be a positive number"),
+    ("--lr", "nan", "--lr nan: must be a positive number"),
+    ("--val-every", "0", "--val-every, --val-pairs and --train-pairs must be at least 1"),
+    ("--val-pairs", "0", "--val-every, --val-pairs and --train-pairs must be at least 1"),
+    ("--workers", "-1", "--workers and --threads must be 0 or more"),
+    ("--threads", "-1", "--workers and --threads must be 0 or more"),
+    ("--device", "tpu", "--device tpu: expected one of auto, cpu, cuda"),
+    ("--size", "16x16", "--size 16x16: the network needs at least 32 pixels each way"),
+    ("--checkpoint-minutes", "-2", "--checkpoint-minutes -2.0: must be 0"),
+])
+def test_train_cli_refuses_bad_option_values(option, value, message, tiny_dataset, tmp_path):
+    result = CliRunner().invoke(app, ["train", "--data", str(tiny_dataset), "--out",
+                                      str(tmp_path / "run"), "--no-render", option, value])
+    assert result.exit_code == 2 and message in result.output, result.output
+    assert len(result.output.splitlines()) == 1 and not (tmp_path / "run").exists()
+
+
+def test_train_cli_refuses_a_file_as_run_folder(tiny_dataset, tmp_path):
+    (tmp_path / "run").write_text("notes")
+    result = CliRunner().invoke(app, ["train", "--data", str(tiny_dataset), "--out",
+                                      str(tmp_path / "run"), "--no-render"])
+    assert result.exit_code == 2 and "is a file, not a run folder" in result.output
+    assert (tmp_path / "run").read_text() == "notes"
 
 
 def test_two_process_gloo_training_runs(tiny_dataset, tmp_path):
