@@ -30,6 +30,7 @@ from scanalign.evaluate.sequence_metrics import (
 )
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
 from scanalign.io.pointcloud import read_mesh
+from scanalign.io.rgbd import is_rgbd_recording, read_recording_sequence
 from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
@@ -108,8 +109,10 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     Raises InputError naming the first data JSON without R, t, or a named weights file
     that is missing; RegistrationError when nothing aligns.
     """
-    sequence = read_sequence(Path(folder))
+    sequence = read_scans(Path(folder))
     check_sequence_ground_truth(sequence)
+    # Read before the alignment: a damaged mesh is bad input, found before heavy work.
+    mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
     options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     if classical:
         # What a user would build with Open3D has neither the turntable prior nor the
@@ -131,11 +134,22 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     except RegistrationError as err:
         # A sequence that does not align is a measured failure, not the end of a benchmark.
         return failed_alignment(sequence, name, time.perf_counter() - started, warnings + (str(err),))
-    return measure_alignment(sequence, result, name, seed, warnings + result.warnings)
+    return measure_alignment(sequence, result, name, seed, warnings + result.warnings, mesh)
+
+
+def read_scans(folder: Path) -> Sequence:
+    """A sequence folder, or an RGB-D recording (depth in millimetres) as a sequence."""
+    return read_recording_sequence(folder) if is_rgbd_recording(folder) else read_sequence(folder)
 
 
 def check_sequence_ground_truth(sequence: Sequence) -> None:
-    """InputError naming the first view's data JSON that has no R, t."""
+    """InputError naming the first view's data JSON that has no R, t (for a recording:
+    its missing trajectory)."""
+    if sequence.folder is not None and is_rgbd_recording(sequence.folder):
+        if not sequence.has_ground_truth:
+            raise InputError(f"{sequence.folder}: has no trajectory .log (the camera poses), "
+                             "which --gt needs")
+        return
     for k, view in zip(sequence.view_ids, sequence.views):
         if not view.has_pose:
             raise InputError(f"{Path(sequence.folder) / f'data{k}.json'}: has no ground-truth "
@@ -161,8 +175,10 @@ def failed_alignment(sequence: Sequence, estimator: str, seconds: float,
 
 
 def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, seed: int,
-                      warnings: tuple[str, ...] = ()) -> SequenceEvaluation:
-    """Compare an AlignResult of `sequence` (views indexed 0..N-1) with its ground truth."""
+                      warnings: tuple[str, ...] = (),
+                      mesh: tuple[np.ndarray, np.ndarray] | None = None) -> SequenceEvaluation:
+    """Compare an AlignResult of `sequence` (views indexed 0..N-1) with its ground truth;
+    mesh: (vertices, faces) of its object.ply, read here when not given."""
     views, size = sequence.views, result.object_size
     T_gt = gt_world_poses(views)
     pairs = tuple(SequencePair(p.source, p.target, p.kind, p.method, p.registered, p.pruned,
@@ -172,9 +188,11 @@ def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, s
     drift = LoopDrift(_drift(views, result.T_world_chained, size),
                       _drift(views, result.T_world_from_view, size))
     surface = None
-    if sequence.mesh_path is not None:
+    if mesh is None and sequence.mesh_path is not None:
+        mesh = read_mesh(sequence.mesh_path)
+    if mesh is not None:
         A = align_worlds(result.T_world_from_view, T_gt)
-        vertices, faces = read_mesh(sequence.mesh_path)
+        vertices, faces = mesh
         surface = surface_errors(apply(A, result.cloud.points.astype(np.float64)), vertices, faces,
                                  size, seed)
     return SequenceEvaluation(

@@ -10,6 +10,7 @@ import numpy as np
 from scanalign.errors import InputError
 from scanalign.io.dataset import SPLITS, is_dataset, list_scenes, read_manifest
 from scanalign.io.pairs import read_pair
+from scanalign.io.pointcloud import read_mesh
 from scanalign.io.rgbd import is_rgbd_recording, read_rgbd_recording
 from scanalign.io.sequence import read_sequence
 from scanalign.scan import View
@@ -66,6 +67,8 @@ def describe(path: Path) -> PathSummary:
                            has_flow=pair.flow01 is not None,
                            has_dense_flow=pair.flowdense01 is not None)
     seq = read_sequence(path)
+    if seq.mesh_path is not None:
+        read_mesh(seq.mesh_path)  # checked like the views: eval --gt would need it
     return PathSummary(path, "sequence", [summarise_view(k, v) for k, v in zip(seq.view_ids, seq.views)],
                        has_mesh=seq.mesh_path is not None)
 

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import open3d as o3d
+import trimesh
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import atomic_path, write_json
@@ -116,8 +117,17 @@ def _jsonable(value):
 
 
 def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices (V, 3) float64, faces (F, 3) int64) of a triangle mesh file."""
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles) == 0:
+    """(vertices (V, 3) float64, faces (F, 3) int64) of a triangle mesh file.
+
+    Read by trimesh, which raises on a damaged file where Open3D prints to the terminal
+    and returns what it got."""
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as err:  # trimesh raises many kinds for a damaged file
+        raise InputError(f"{path}: not a readable triangle mesh ({err})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"{path}: not a readable triangle mesh (no triangles)")
-    return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.triangles, np.int64)
+    vertices = np.asarray(mesh.vertices, np.float64)
+    if not np.isfinite(vertices).all():
+        raise InputError(f"{path}: mesh vertices are not finite")
+    return vertices, np.asarray(mesh.faces, np.int64)

@@ -3,12 +3,14 @@
 Layout: `color/` (8-bit colour or gray images), `depth/` (16-bit z-depth in millimetres
 by default), a PinholeCameraIntrinsic JSON (`intrinsic.json` or `camera_intrinsic.json`)
 and an optional Redwood `.log` trajectory of camera-to-world poses (ground truth).
-Frames are paired by sorted file name.
+Frames are paired in the order of their file names' numbers (frame 10 after frame 9,
+padded or not).
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -18,6 +20,7 @@ from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, range_from_zdepth, vertex_map
 from scanalign.geometry.transforms import invert
 from scanalign.io.png import read_png
+from scanalign.io.sequence import Sequence
 from scanalign.scan import View
 
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
@@ -62,12 +65,24 @@ def read_trajectory_log(path: Path) -> list[np.ndarray]:
             raise InputError(f"{path}: non-numeric pose at line {start + 2}") from None
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError(f"{path}: pose at line {start + 2} is not a 4x4 matrix")
+        R = T[:3, :3]
+        if (not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0
+                or not np.allclose(T[3], [0, 0, 0, 1])):
+            raise InputError(f"{path}: pose at line {start + 2} is not a rigid transform "
+                             "(rotation and translation)")
         poses.append(T)
     return poses
 
 
 def _frames(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES),
+                  key=_frame_order)
+
+
+def _frame_order(path: Path) -> list:
+    """Sort key of a frame file: its name with every run of digits compared as a number
+    ('2.png' before '10.png', as '000002.png' before '000010.png')."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
 def depth_frames(folder: Path) -> list[Path]:
@@ -99,6 +114,12 @@ def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]
         views.append(_read_frame(color_path, depth_path, K, (width, height), depth_scale,
                                  None if poses is None else poses[i]))
     return views
+
+
+def read_recording_sequence(folder: Path, depth_scale: float = 1000.0) -> Sequence:
+    """The recording as a Sequence: views numbered 0.. in frame order, no mesh."""
+    views = read_rgbd_recording(folder, depth_scale)
+    return Sequence(views, list(range(len(views))), Path(folder), None)
 
 
 def _read_frame(color_path, depth_path, K, size, depth_scale, T_world_from_cam) -> View:

@@ -100,6 +100,11 @@ def _bad_cases():
                                      "depth2.png: size 32x24 differs from view 0's 64x48"),
         "not a png": (lambda f: (f / "image1.png").write_bytes(b"junk"),
                       "image1.png: not a readable PNG"),
+        "truncated mesh": (lambda f: (f / "object.ply").write_bytes(
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 3\n"
+            b"property list uchar int vertex_indices\nend_header\n" + bytes(20)),
+            "object.ply: not a readable triangle mesh"),
     }
 
 

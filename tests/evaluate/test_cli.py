@@ -33,6 +33,59 @@ def test_sequence(turntable, tiny_weights):
     assert "ATE rotation RMSE" in result.output and "Chamfer" in result.output
 
 
+def as_recording(sequence_folder, out, with_trajectory=True):
+    """The sequence as an RGB-D recording: z-depth in mm, intrinsic JSON, Redwood .log."""
+    import cv2
+    import numpy as np
+
+    from scanalign.geometry.transforms import invert, make_transform
+    from scanalign.io.sequence import read_sequence
+
+    views = read_sequence(sequence_folder).views
+    (out / "color").mkdir(parents=True)
+    (out / "depth").mkdir()
+    lines = []
+    for k, view in enumerate(views):
+        cv2.imwrite(str(out / "color" / f"{k}.png"), view.image)
+        z_mm = np.where(view.mask, np.rint(view.vertices()[..., 2] * 1000), 0)
+        cv2.imwrite(str(out / "depth" / f"{k}.png"), z_mm.astype(np.uint16))
+        T_world_from_camera = invert(make_transform(view.R, view.t))
+        lines += [f"{k} {k} {len(views)}"] + [" ".join(f"{v:.12g}" for v in row)
+                                              for row in T_world_from_camera]
+    height, width = views[0].shape
+    (out / "intrinsic.json").write_text(json.dumps(
+        {"width": width, "height": height, "intrinsic_matrix": views[0].K.T.reshape(-1).tolist()}))
+    if with_trajectory:
+        (out / "trajectory.log").write_text("\n".join(lines) + "\n")
+    return out
+
+
+def test_rgbd_recording_with_its_trajectory(turntable, tmp_path):
+    recording = as_recording(turntable, tmp_path / "rec")
+    result = run(recording, "--gt", "--json", tmp_path / "r.json")
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "r.json").read_text())["evaluation"]
+    assert report["n_views"] == 4 and len(report["aligned_views"]) >= 2
+    assert report["surface"] is None  # a recording has no object.ply
+    without = as_recording(turntable, tmp_path / "bare", with_trajectory=False)
+    result = run(without, "--gt")
+    assert result.exit_code == 2 and "has no trajectory .log" in result.output, result.output
+
+
+def test_a_damaged_mesh_is_refused_before_the_alignment(turntable, tmp_path, monkeypatch):
+    folder = tmp_path / "seq"
+    shutil.copytree(turntable, folder)
+    (folder / "object.ply").write_bytes((turntable / "object.ply").read_bytes()[:3000])
+
+    def no_alignment(*args, **kwargs):
+        raise AssertionError("aligned before checking the mesh")
+
+    monkeypatch.setattr("scanalign.evaluate.sequences.align_sequence", no_alignment)
+    result = run(folder, "--gt")
+    assert result.exit_code == 2 and "object.ply: not a readable triangle mesh" in result.output
+    assert len(result.output.splitlines()) == 1, result.output  # no Open3D lines around it
+
+
 def test_without_gt_flag(pair_dataset):
     result = run(pair_dataset)
     assert result.exit_code == 2 and "pass --gt" in result.output

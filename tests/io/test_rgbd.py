@@ -2,10 +2,46 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
+from scanalign.errors import InputError
 from scanalign.geometry.transforms import make_transform
-from scanalign.io.rgbd import read_rgbd_recording
+from scanalign.io.rgbd import depth_frames, read_rgbd_recording
 from tests.conftest import intrinsics
+
+
+def _recording(folder, names, poses=None):
+    """A 32x24 recording whose frame `name` has depth 1000 + its index in `names` (mm)."""
+    K = intrinsics(32, 24, focal=30)
+    (folder / "color").mkdir()
+    (folder / "depth").mkdir()
+    (folder / "intrinsic.json").write_text(json.dumps(
+        {"width": 32, "height": 24, "intrinsic_matrix": K.T.reshape(-1).tolist()}))
+    for i, name in enumerate(names):
+        cv2.imwrite(str(folder / "color" / name), np.full((24, 32, 3), 90, np.uint8))
+        cv2.imwrite(str(folder / "depth" / name), np.full((24, 32), 1000 + i, np.uint16))
+    if poses is not None:
+        lines = []
+        for i, T in enumerate(poses):
+            lines += [f"{i} {i} {len(poses)}"] + [" ".join(map(str, row)) for row in T]
+        (folder / "trajectory.log").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def test_frames_are_ordered_by_number_not_by_text(tmp_path):
+    names = [f"{i}.png" for i in range(12)]  # text order: 0, 1, 10, 11, 2, ...
+    folder = _recording(tmp_path, names)
+    assert [p.name for p in depth_frames(folder)] == names
+    views = read_rgbd_recording(folder)
+    z = [float(np.median(v.vertices()[..., 2])) for v in views]
+    assert np.allclose(z, [1.0 + i / 1000 for i in range(12)], atol=1e-5)
+
+
+def test_a_scaled_trajectory_pose_is_refused(tmp_path):
+    scaled = make_transform(2.0 * np.eye(3), [0, 0, 0])
+    folder = _recording(tmp_path, ["0.png", "1.png"], [np.eye(4), scaled])
+    with pytest.raises(InputError, match=r"trajectory.log: pose at line 7 is not a rigid transform"):
+        read_rgbd_recording(folder)
 
 
 def test_recording_is_converted_to_range_depth_and_poses(tmp_path):
