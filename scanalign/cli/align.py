@@ -10,9 +10,15 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
-from scanalign.cli.common import ProgressCallback, console, err_console, handle_errors, make_progress
+from scanalign.cli.common import (
+    ProgressCallback,
+    console,
+    err_console,
+    handle_errors,
+    make_progress,
+    print_table,
+)
 from scanalign.errors import InputError
 from scanalign.geometry.transforms import rotation_angle_deg
 
@@ -143,14 +149,14 @@ def _joint_summary(joint) -> str:
 
 
 def _summary(result, seconds: float, outputs) -> None:
-    table = Table("pair", "kind", "method", "step °", "fitness", "rmse %", "verdict", title="pairs")
+    rows = []
     for p in result.pairs:
         verdict = "[green]ok[/]" if p.verdict == "ok" else f"[red]{p.verdict}[/]"
         if p.pruned:
             verdict += " (pruned)"
-        table.add_row(f"{p.source}->{p.target}", p.kind, p.method, f"{p.step_deg:.1f}",
-                      f"{p.fitness:.3f}", f"{100 * p.rmse_relative:.2f}", verdict)
-    console.print(table)
+        rows.append((f"{p.source}->{p.target}", p.kind, p.method, f"{p.step_deg:.1f}",
+                     f"{p.fitness:.3f}", f"{100 * p.rmse_relative:.2f}", verdict))
+    print_table("pairs", ("pair", "kind", "method", "step °", "fitness", "rmse %", "verdict"), rows)
     t = result.times
     console.print(f"aligned {len(result.aligned_views)}/{result.n_views} views; loop closed: "
                   f"{'yes' if result.loop_closed else 'no'}, correction {result.loop_correction_deg:.2f}°; "

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import functools
 import sys
-from collections.abc import Callable
+import textwrap
+from collections.abc import Callable, Sequence
 
 import typer
 from rich.console import Console
@@ -16,6 +17,8 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.table import Table
+from rich.text import Text
 
 from scanalign.errors import ScanalignError
 
@@ -90,3 +93,56 @@ class ProgressCallback:
         if stage not in self.tasks:
             self.tasks[stage] = self.progress.add_task(stage, total=total, status=status)
         self.progress.update(self.tasks[stage], completed=done, total=total, status=status)
+
+
+CELL_FRAME = 3
+"""Characters a column takes beside its text: one space each side and one rule (and
+the table's outer rule, 1 more)."""
+
+
+def print_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]],
+                note: str = "", target: Console | None = None) -> None:
+    """Print a table whose cells never break: when it is wider than the console (a pipe
+    is 80 columns), its columns are split over several tables, each led by the first
+    column; headers wrap between words. Widths are fixed here, not left to rich, whose
+    shrinking can overrun the console and crop the last columns."""
+    target = target or console
+    cells = [max([Text.from_markup(row[i]).cell_len for row in rows], default=0)
+             for i in range(len(columns))]
+    widths = [max(len(column), cell) for column, cell in zip(columns, cells)]
+    if sum(widths) + CELL_FRAME * len(columns) + 1 > target.width:  # headers wrap then
+        widths = [max([len(word) for word in column.split()] + [cell])
+                  for column, cell in zip(columns, cells)]
+    groups: list[list[int]] = [[]]
+    used = 1 + widths[0] + CELL_FRAME
+    for i in range(1, len(columns)):
+        if groups[-1] and used + widths[i] + CELL_FRAME > target.width:
+            groups.append([])
+            used = 1 + widths[0] + CELL_FRAME
+        groups[-1].append(i)
+        used += widths[i] + CELL_FRAME
+    for k, group in enumerate(groups):
+        shown = [0, *group]
+        table = Table(title=title if k == 0 else f"{title} (continued)", title_justify="left",
+                      caption=note or None if k == len(groups) - 1 else None)
+        for i in shown:
+            numeric = i > 0 and all(_is_figure(row[i]) for row in rows)
+            table.add_column("\n".join(textwrap.wrap(columns[i], widths[i])) or columns[i],
+                             justify="right" if numeric else "left", width=widths[i])
+        for row in rows:
+            table.add_row(*(row[i] for i in shown))
+        target.print(table)
+
+
+def _is_figure(cell: str) -> bool:
+    """A number, a percentage, 'a vs b' or '-': what lines up on the right."""
+    words = Text.from_markup(cell).plain.replace("%", " ").replace("/", " ").split()
+    return all(word in ("-", "vs") or _parses(word) for word in words)
+
+
+def _parses(word: str) -> bool:
+    try:
+        float(word)
+    except ValueError:
+        return False
+    return True

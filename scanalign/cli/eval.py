@@ -7,7 +7,14 @@ from typing import Annotated
 
 import typer
 
-from scanalign.cli.common import ProgressCallback, console, err_console, handle_errors, make_progress
+from scanalign.cli.common import (
+    ProgressCallback,
+    console,
+    err_console,
+    handle_errors,
+    make_progress,
+    print_table,
+)
 from scanalign.errors import InputError
 
 
@@ -35,8 +42,6 @@ def eval_command(
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
     mesh for a sequence."""
-    from rich.table import Table as RichTable
-
     from scanalign.evaluate.run import evaluate_path, tables, write_outputs
     from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
 
@@ -49,13 +54,7 @@ def eval_command(
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
                                    ProgressCallback(progress))
     for table in tables(evaluation):
-        rich_table = RichTable(title=table.title, caption=table.note or None, title_justify="left")
-        for i, column in enumerate(table.columns):
-            # fold, not "…": on a narrow terminal or a pipe every figure stays readable.
-            rich_table.add_column(column, justify="left" if i == 0 else "right", overflow="fold")
-        for row in table.rows:
-            rich_table.add_row(*row)
-        console.print(rich_table)
+        print_table(table.title, table.columns, table.rows, table.note)
     for warning in evaluation.warnings:
         err_console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
     write_outputs(evaluation, seed, json_path, markdown, plot)

@@ -1,0 +1,35 @@
+"""The CLI's table printer: figures never break, whatever the console's width."""
+
+import io
+
+from rich.console import Console
+
+from scanalign.cli.common import print_table
+
+COLUMNS = ("method", *(f"figure number {k}" for k in range(11)))
+ROWS = [("fpfh-ransac+icp", *(f"{1000 * k + 0.12345:.4f}" for k in range(11))),
+        ("icp", *("-" for _ in range(11)))]
+
+
+def _printed(width: int) -> list[str]:
+    target = Console(width=width, file=io.StringIO(), color_system=None)
+    print_table("poses", COLUMNS, ROWS, "a note under it", target)
+    return target.file.getvalue().splitlines()
+
+
+def test_a_wide_table_is_split_and_no_figure_breaks():
+    lines = _printed(80)
+    assert all(len(line) <= 80 for line in lines)
+    text = "\n".join(lines)
+    for cell in ROWS[0]:
+        assert cell in text  # each figure whole, on one line
+    assert "poses (continued)" in text
+    assert sum("fpfh-ransac+icp" in line for line in lines) >= 2  # the first column repeats
+    assert text.count("a note under it") == 1
+
+
+def test_a_table_that_fits_stays_one_with_whole_headers():
+    lines = _printed(240)
+    text = "\n".join(lines)
+    assert "(continued)" not in text and "figure number 10" in text
+    assert max(len(line) for line in lines) <= 240
