@@ -203,6 +203,9 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
                     for key, result in pairs)
     warnings = _check_aligned(len(views), reports, graph, options)
+    if options.loop and len(views) < 3:
+        warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
+                     "the pair already registered",)
     t_graph = clock.lap()
     joint = _refine(clouds, graph, options, progress)
     poses = joint.T_world_from_view if joint is not None else graph.T_world_from_view
@@ -471,8 +474,10 @@ def _write_back(graph: GraphResult, T_world_from_view: dict[int, np.ndarray]) ->
 def _joint_warnings(joint: JointResult | None) -> tuple[str, ...]:
     if joint is None or not joint.held:
         return ()
-    return (f"views {_ids(list(joint.held))}: the joint refinement would have moved them "
-            "beyond its limits; they keep their pose-graph poses",)
+    one = len(joint.held) == 1
+    return (f"{_views(list(joint.held))}: the joint refinement would have moved "
+            f"{'it' if one else 'them'} beyond its limits; "
+            f"{'it keeps its pose-graph pose' if one else 'they keep their pose-graph poses'}",)
 
 
 def _report(key: tuple[int, int, EdgeKind], result: PairResult, size: float,
@@ -500,18 +505,19 @@ def _check_aligned(n_views: int, reports, graph: GraphResult,
     if len(graph.T_world_from_view) < 2:
         raise RegistrationError("no pair of views could be registered; " + "; ".join(warnings))
     if left_out:
-        aligned = _ids(sorted(graph.T_world_from_view))
+        aligned = _views(sorted(graph.T_world_from_view))
         if options.strict:
-            raise RegistrationError(f"views {_ids(left_out)} could not be aligned (only views "
+            raise RegistrationError(f"{_views(left_out)} could not be aligned (only "
                                     f"{aligned} align together); strict, so nothing is kept: "
                                     + "; ".join(warnings))
-        warnings.append(f"views {_ids(left_out)} could not be aligned; keeping the largest "
-                        f"consistently aligned part (views {aligned})")
+        warnings.append(f"{_views(left_out)} could not be aligned; keeping the largest "
+                        f"consistently aligned part ({aligned})")
     return tuple(warnings)
 
 
-def _ids(ids: list[int]) -> str:
-    return ", ".join(map(str, ids))
+def _views(ids: list[int]) -> str:
+    """'view 2' or 'views 2, 3'."""
+    return ("view " if len(ids) == 1 else "views ") + ", ".join(map(str, ids))
 
 
 def _correction(graph: GraphResult) -> float:

@@ -274,10 +274,15 @@ class TestUnregisteredPairs:
     def test_keeps_the_largest_aligned_part_with_a_warning(self, views):
         result = align_sequence(views)
         assert result.aligned_views == (0, 1)
-        assert any("views 2 could not be aligned" in w for w in result.warnings)
+        assert any("view 2 could not be aligned" in w for w in result.warnings)
         assert any(w.startswith("pair 1->2 (odometry) not registered") for w in result.warnings)
         assert [p.registered for p in result.pairs] == [True, False]
         assert set(np.unique(result.cloud.view_ids)) == {0, 1}
+
+    def test_a_loop_asked_for_on_two_views_is_reported(self):
+        result = align_sequence(cached_turntable(2, 30), AlignOptions(loop=True))
+        assert not result.loop_closed and [p.kind for p in result.pairs] == ["odometry"]
+        assert any("2 views have none to close" in w for w in result.warnings)
 
     def test_a_failed_loop_edge_does_not_close_the_loop(self):
         views = [*cached_turntable(3, 30), torus_view()]
@@ -289,7 +294,7 @@ class TestUnregisteredPairs:
         assert closed.loop_closed
 
     def test_strict_raises(self, views):
-        with pytest.raises(RegistrationError, match="views 2 could not be aligned") as error:
+        with pytest.raises(RegistrationError, match="view 2 could not be aligned") as error:
             align_sequence(views, AlignOptions(strict=True))
         assert "nothing is kept" in str(error.value) and "keeping" not in str(error.value)
 

@@ -21,7 +21,8 @@ from scanalign.errors import InputError
 @handle_errors
 def eval_command(
     path: Annotated[Path, typer.Argument(
-        help="A pair dataset (train/ test/ of pair scenes), one pair scene, or a sequence.")],
+        help="A pair dataset (train/ test/ of pair scenes), one pair scene, a sequence, or an "
+             "RGB-D recording with a trajectory .log.")],
     gt: Annotated[bool, typer.Option("--gt", help="Compare with the ground truth (R, t in the "
                                      "data JSONs, flows); required.")] = False,
     split: Annotated[str, typer.Option(help="Split of a dataset to evaluate.")] = "test",
@@ -41,7 +42,7 @@ def eval_command(
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
-    mesh for a sequence."""
+    mesh for a sequence (an RGB-D recording: against its trajectory, no mesh)."""
     from scanalign.evaluate.run import evaluate_path, tables, write_outputs
     from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
 

@@ -34,6 +34,10 @@ def _print_dataset(summary: PathSummary) -> None:
     for key in ("light", "size", "seed", "generator"):
         if key in summary.manifest:
             console.print(f"  {key}: {summary.manifest[key]}")
+    if summary.shown_scene is not None:
+        console.print(f"  the views below are the first scene's, {summary.shown_scene} "
+                      "(the other scenes are not read)",
+                      highlight=False, soft_wrap=True)
 
 
 def _print_views(summary: PathSummary) -> None:

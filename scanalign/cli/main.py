@@ -32,7 +32,10 @@ def main(
 
 
 app.command("info")(info.info_command)
-app.command("synth")(synth.synth_command)
+# One-line summaries for the command list (the docstrings' line breaks would show there).
+app.command("synth", short_help="Render pair datasets, or with --sequence a turntable sequence, "
+            "of procedural objects with exact ground truth.")(synth.synth_command)
 app.command("train")(train.train_command)
 app.command("align")(align.align_command)
-app.command("eval")(eval_cmd.eval_command)
+app.command("eval", short_help="Measure scanalign and its peers against ground truth: pairs, "
+            "sequences, RGB-D recordings with a trajectory.")(eval_cmd.eval_command)

@@ -39,6 +39,8 @@ class PathSummary:
     has_mesh: bool = False
     scene_counts: dict[str, int] = field(default_factory=dict)
     manifest: dict = field(default_factory=dict)
+    shown_scene: Path | None = None
+    """A dataset's views are those of this scene, its first (the others are not read)."""
 
     @property
     def has_ground_truth_poses(self) -> bool:
@@ -79,6 +81,7 @@ def _describe_dataset(path: Path) -> PathSummary:
     summary = PathSummary(path, "dataset", scene_counts=counts, manifest=manifest)
     first = next((list_scenes(path, s)[0] for s in SPLITS if counts[s]), None)
     if first is not None:
+        summary.shown_scene = first
         pair = read_pair(first)
         summary.views = [summarise_view(0, pair.view0), summarise_view(1, pair.view1)]
         summary.has_flow = pair.flow01 is not None

@@ -50,7 +50,7 @@ def check_output_paths(paths: Sequence[Path | None], inputs: Sequence[Path] = ()
         if resolved in resolved_inputs:
             raise InputError(f"{path}: would overwrite an input file")
         if folder in input_folders and INPUT_FILE_NAME.fullmatch(resolved.name):
-            raise InputError(f"{path}: would add a {resolved.name} to the input folder {folder}, "
+            raise InputError(f"{path}: would add {resolved.name} to the input folder {folder}, "
                              "where it would be read as input")
         if path.is_dir():
             raise InputError(f"{path}: is a folder")

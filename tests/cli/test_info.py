@@ -47,6 +47,17 @@ def test_info_warns_of_what_align_would_refuse(tmp_path):
     assert "holds 1 view(s), align needs at least 2" in result.output
 
 
+def test_info_of_a_dataset_names_the_scene_it_shows(tmp_path):
+    from scanalign.synth.dataset import render_dataset
+    from scanalign.synth.sampling import PairOptions
+
+    render_dataset(tmp_path, "test", 2, PairOptions(width=48, height=40), seed=0, workers=1)
+    result = runner.invoke(app, ["info", str(tmp_path)], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "test: 2 pair scenes" in result.output
+    assert f"the views below are the first scene's, {tmp_path / 'test' / '00000'}" in result.output
+
+
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("scanalign ")
