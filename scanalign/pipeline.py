@@ -140,7 +140,8 @@ class AlignResult:
     same before the pose-graph optimisation;
     pose_graph: the optimised Open3D graph, its node i is view pose_graph_views[i]; the
     aligned views' nodes carry their final poses;
-    loop_closed: a loop edge (last -> first) registered and kept by the pose graph;
+    loop_closed: a loop edge (last -> first) registered, kept by the pose graph, between
+    two views of the aligned part;
     loop_correction_deg: the largest rotation the optimisation applied to a view;
     joint: what the joint refinement moved and held (None when off);
     turntable_step: the step common to most pairs, None when there is none;
@@ -219,7 +220,8 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
         n_views=len(views), T_world_from_view=poses,
         T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
         pose_graph=graph.pose_graph, pose_graph_views=graph.views,
-        loop_closed=any(r.kind == "loop" and r.registered and not r.pruned for r in reports),
+        loop_closed=any(r.kind == "loop" and r.registered and not r.pruned
+                        and {r.source, r.target} <= poses.keys() for r in reports),
         loop_correction_deg=_correction(graph), joint=joint, turntable_step=step, rechecked=rechecked,
         object_size=clouds[0].size,
         world=_world_name(views, graph.root, options), times=times, warnings=warnings)

@@ -115,12 +115,11 @@ def align_command(
 
 def _load(scans: Path, depth_scale: float):
     """(views, the depth file of each view, for messages)."""
-    from scanalign.io.rgbd import depth_frames, is_rgbd_recording, read_rgbd_recording
-    from scanalign.io.sequence import read_sequence
+    from scanalign.io.rgbd import depth_frames, is_rgbd_recording, read_scans
 
+    sequence = read_scans(scans, depth_scale)
     if is_rgbd_recording(scans):
-        return read_rgbd_recording(scans, depth_scale), depth_frames(scans)
-    sequence = read_sequence(scans)
+        return sequence.views, depth_frames(scans)
     return sequence.views, [scans / f"depth{k}.png" for k in sequence.view_ids]
 
 

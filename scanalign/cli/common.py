@@ -102,17 +102,24 @@ the table's outer rule, 1 more)."""
 
 def print_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]],
                 note: str = "", target: Console | None = None) -> None:
-    """Print a table whose cells never break: when it is wider than the console (a pipe
+    """Print a table whose figures never break: when it is wider than the console (a pipe
     is 80 columns), its columns are split over several tables, each led by the first
-    column; headers wrap between words. Widths are fixed here, not left to rich, whose
-    shrinking can overrun the console and crop the last columns."""
+    column; headers wrap between words, and so does a text cell too long for any table
+    (a verdict). Widths are fixed here, not left to rich, whose shrinking can overrun
+    the console and crop the last columns."""
     target = target or console
+    figures = [i > 0 and all(_is_figure(row[i]) for row in rows) for i in range(len(columns))]
     cells = [max([Text.from_markup(row[i]).cell_len for row in rows], default=0)
              for i in range(len(columns))]
-    widths = [max(len(column), cell) for column, cell in zip(columns, cells)]
+    widths = [max(Text(column).cell_len, cell, 1) for column, cell in zip(columns, cells)]
     if sum(widths) + CELL_FRAME * len(columns) + 1 > target.width:  # headers wrap then
-        widths = [max([len(word) for word in column.split()] + [cell])
+        widths = [max([Text(word).cell_len for word in column.split()] + [cell, 1])
                   for column, cell in zip(columns, cells)]
+    # Text wraps where it must: the first column within half the console, any other
+    # within what the first leaves.
+    widths[0] = min(widths[0], max(target.width // 2 - CELL_FRAME, 1))
+    room = max(target.width - 1 - 2 * CELL_FRAME - widths[0], 1)
+    widths = [w if i == 0 or figures[i] else min(w, room) for i, w in enumerate(widths)]
     groups: list[list[int]] = [[]]
     used = 1 + widths[0] + CELL_FRAME
     for i in range(1, len(columns)):
@@ -123,12 +130,13 @@ def print_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]
         used += widths[i] + CELL_FRAME
     for k, group in enumerate(groups):
         shown = [0, *group]
+        last = k == len(groups) - 1
         table = Table(title=title if k == 0 else f"{title} (continued)", title_justify="left",
-                      caption=note or None if k == len(groups) - 1 else None)
+                      caption=(note or None) if last else None)
         for i in shown:
-            numeric = i > 0 and all(_is_figure(row[i]) for row in rows)
-            table.add_column("\n".join(textwrap.wrap(columns[i], widths[i])) or columns[i],
-                             justify="right" if numeric else "left", width=widths[i])
+            header = "\n".join(textwrap.wrap(columns[i], widths[i], break_on_hyphens=False))
+            table.add_column(header or columns[i], justify="right" if figures[i] else "left",
+                             width=widths[i], no_wrap=figures[i])
         for row in rows:
             table.add_row(*(row[i] for i in shown))
         target.print(table)

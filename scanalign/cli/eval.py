@@ -24,7 +24,7 @@ def eval_command(
         help="A pair dataset (train/ test/ of pair scenes), one pair scene, a sequence, or an "
              "RGB-D recording with a trajectory .log.")],
     gt: Annotated[bool, typer.Option("--gt", help="Compare with the ground truth (R, t in the "
-                                     "data JSONs, flows); required.")] = False,
+                                     "data JSONs, flows, a recording's .log); required.")] = False,
     split: Annotated[str, typer.Option(help="Split of a dataset to evaluate.")] = "test",
     methods: Annotated[str | None, typer.Option(
         help="Comma-separated pose methods (pairs; default all): net-1step, net-3step, "

@@ -57,7 +57,8 @@ def _print_views(summary: PathSummary) -> None:
 
 
 def _print_align_problems(summary: PathSummary) -> None:
-    """What would make `align` refuse the folder, as warnings: info only describes it."""
+    """What would make `align` (or `eval --gt`) refuse the folder, as warnings: info only
+    describes it."""
     from scanalign.pipeline import AlignOptions
 
     least = AlignOptions.min_valid_pixels
@@ -65,5 +66,7 @@ def _print_align_problems(summary: PathSummary) -> None:
                 f"pixels, align needs at least {least}" for v in summary.views if v.valid_pixels < least]
     if summary.kind == "sequence" and len(summary.views) < 2:
         problems.insert(0, f"{summary.path}: holds {len(summary.views)} view(s), align needs at least 2")
+    if summary.mesh_problem is not None:
+        problems.append(f"{summary.mesh_problem}; eval --gt would refuse it")
     for problem in problems:
         console.print(f"[yellow]warning:[/] {problem}", highlight=False, soft_wrap=True)

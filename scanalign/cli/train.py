@@ -16,7 +16,6 @@ DEFAULT_RUN = Path("runs/flow2pose")
 RENDER_TRAIN_PAIRS = 12000
 RENDER_TEST_PAIRS = 400
 RENDER_ANGLES = (10.0, 100.0)
-MIN_SIZE = 32
 DEVICES = ("auto", "cpu", "cuda")
 
 
@@ -56,6 +55,7 @@ def train_command(
 ) -> None:
     """Train INV-Net and the pose heads (launch with torchrun for several processes)."""
     from scanalign.errors import InputError
+    from scanalign.net.config import InvNetConfig
     from scanalign.train.loop import TrainConfig, train
 
     if steps <= 0 or batch_size <= 0:
@@ -66,9 +66,10 @@ def train_command(
                    checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
                    device=device, out=out)
     width, height = parse_size(size)
-    if min(width, height) < MIN_SIZE:
-        raise InputError(f"--size {size}: the network needs at least {MIN_SIZE} pixels each way "
-                         "(its coarsest level is 1/32 of the image)")
+    stride = InvNetConfig().stride
+    if min(width, height) < stride:
+        raise InputError(f"--size {size}: the network needs at least {stride} pixels each way "
+                         f"(its coarsest level is 1/{stride} of the image)")
     if not (data / "train").is_dir():
         if not render:
             raise InputError(f"{data / 'train'}: no training data (drop --no-render to render it)")
@@ -99,14 +100,18 @@ def _check_options(*, lr: float, val_every: int, val_pairs: int, train_pairs: in
 
     if not (math.isfinite(lr) and lr > 0):
         raise InputError(f"--lr {lr}: must be a positive number")
-    if val_every < 1 or val_pairs < 1 or (train_pairs is not None and train_pairs < 1):
-        raise InputError("--val-every, --val-pairs and --train-pairs must be at least 1")
+    for option, value in (("--val-every", val_every), ("--val-pairs", val_pairs),
+                          ("--train-pairs", train_pairs)):
+        if value is not None and value < 1:
+            raise InputError(f"{option} {value}: must be at least 1")
     if not (math.isfinite(checkpoint_minutes) and checkpoint_minutes >= 0):
         raise InputError(f"--checkpoint-minutes {checkpoint_minutes}: must be 0 (every step) or more")
-    if workers < 0 or threads < 0:
-        raise InputError("--workers and --threads must be 0 or more")
-    if device.split(":")[0] not in DEVICES:
-        raise InputError(f"--device {device}: expected one of {', '.join(DEVICES)} (or cuda:N)")
+    for option, value in (("--workers", workers), ("--threads", threads)):
+        if value < 0:
+            raise InputError(f"{option} {value}: must be 0 or more")
+    if device not in DEVICES:
+        raise InputError(f"--device {device}: expected one of {', '.join(DEVICES)} (torchrun "
+                         "gives each process its GPU)")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise InputError(f"--device {device}: this torch build sees no CUDA device")
     if out.exists() and not out.is_dir():

@@ -1,5 +1,6 @@
 """What `scanalign eval PATH --gt` does, as library calls: tell a pair dataset, a pair scene
-and a sequence apart, evaluate it, and write the JSON / markdown / plot outputs."""
+and a sequence (or an RGB-D recording) apart, evaluate it, and write the JSON / markdown /
+plot outputs."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
                   weights: Path | None = None, limit: int | None = None, seed: int = 0,
                   progress: Progress | None = None) -> Evaluation:
     """A dataset folder (its `split`) or one pair scene -> PairEvaluation; a sequence
-    folder -> SequenceEvaluation (`methods` and `limit` apply to pairs only)."""
+    folder or an RGB-D recording -> SequenceEvaluation (`methods` and `limit` apply to
+    pairs only)."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: does not exist")

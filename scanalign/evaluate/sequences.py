@@ -30,8 +30,8 @@ from scanalign.evaluate.sequence_metrics import (
 )
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
 from scanalign.io.pointcloud import read_mesh
-from scanalign.io.rgbd import is_rgbd_recording, read_recording_sequence
-from scanalign.io.sequence import Sequence, read_sequence
+from scanalign.io.rgbd import is_rgbd_recording, read_scans
+from scanalign.io.sequence import Sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, RegisterOptions, object_size
@@ -106,8 +106,9 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     scanalign's turntable prior and joint refinement unless `scanalign_stages` (an
     ablation: what those stages do without the network).
 
-    Raises InputError naming the first data JSON without R, t, or a named weights file
-    that is missing; RegistrationError when nothing aligns.
+    Raises InputError naming the first data JSON without R, t (a recording without its
+    trajectory .log), a damaged object.ply or a named weights file that is missing;
+    RegistrationError when nothing aligns.
     """
     sequence = read_scans(Path(folder))
     check_sequence_ground_truth(sequence)
@@ -135,11 +136,6 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         # A sequence that does not align is a measured failure, not the end of a benchmark.
         return failed_alignment(sequence, name, time.perf_counter() - started, warnings + (str(err),))
     return measure_alignment(sequence, result, name, seed, warnings + result.warnings, mesh)
-
-
-def read_scans(folder: Path) -> Sequence:
-    """A sequence folder, or an RGB-D recording (depth in millimetres) as a sequence."""
-    return read_recording_sequence(folder) if is_rgbd_recording(folder) else read_sequence(folder)
 
 
 def check_sequence_ground_truth(sequence: Sequence) -> None:

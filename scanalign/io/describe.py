@@ -41,6 +41,8 @@ class PathSummary:
     manifest: dict = field(default_factory=dict)
     shown_scene: Path | None = None
     """A dataset's views are those of this scene, its first (the others are not read)."""
+    mesh_problem: str | None = None
+    """Why a sequence's object.ply cannot be read (align does not need it, eval does)."""
 
     @property
     def has_ground_truth_poses(self) -> bool:
@@ -69,10 +71,14 @@ def describe(path: Path) -> PathSummary:
                            has_flow=pair.flow01 is not None,
                            has_dense_flow=pair.flowdense01 is not None)
     seq = read_sequence(path)
+    problem = None
     if seq.mesh_path is not None:
-        read_mesh(seq.mesh_path)  # checked like the views: eval --gt would need it
+        try:
+            read_mesh(seq.mesh_path)
+        except InputError as err:
+            problem = str(err)
     return PathSummary(path, "sequence", [summarise_view(k, v) for k, v in zip(seq.view_ids, seq.views)],
-                       has_mesh=seq.mesh_path is not None)
+                       has_mesh=seq.mesh_path is not None and problem is None, mesh_problem=problem)
 
 
 def _describe_dataset(path: Path) -> PathSummary:

@@ -49,7 +49,8 @@ def check_output_paths(paths: Sequence[Path | None], inputs: Sequence[Path] = ()
             raise InputError(f"{path}: folder {folder} is not writable")
         if resolved in resolved_inputs:
             raise InputError(f"{path}: would overwrite an input file")
-        if folder in input_folders and INPUT_FILE_NAME.fullmatch(resolved.name):
+        if folder in input_folders and (INPUT_FILE_NAME.fullmatch(resolved.name)
+                                        or _read_by_recording(resolved)):
             raise InputError(f"{path}: would add {resolved.name} to the input folder {folder}, "
                              "where it would be read as input")
         if path.is_dir():
@@ -57,3 +58,14 @@ def check_output_paths(paths: Sequence[Path | None], inputs: Sequence[Path] = ()
         if resolved in seen:
             raise InputError(f"{path}: is given as two outputs")
         seen.add(resolved)
+
+
+def _read_by_recording(path: Path) -> bool:
+    """Whether an RGB-D recording would read a file at `path`: an image in its color/ or
+    depth/, a trajectory .log or an intrinsic JSON beside them."""
+    from scanalign.io.rgbd import FRAME_SUFFIXES, INTRINSIC_NAMES, is_rgbd_recording
+
+    folder = path.parent
+    if folder.name in ("color", "depth") and is_rgbd_recording(folder.parent):
+        return path.suffix.lower() in FRAME_SUFFIXES
+    return is_rgbd_recording(folder) and (path.suffix.lower() == ".log" or path.name in INTRINSIC_NAMES)

@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import open3d as o3d
-import trimesh
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import atomic_path, write_json
@@ -121,13 +120,23 @@ def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
     Read by trimesh, which raises on a damaged file where Open3D prints to the terminal
     and returns what it got."""
+    import logging
+
+    import trimesh
+
+    # trimesh logs its doubts about a file; the InputError below says what matters.
+    logging.getLogger("trimesh").addHandler(logging.NullHandler())
     try:
         mesh = trimesh.load(str(path), force="mesh", process=False)
     except Exception as err:  # trimesh raises many kinds for a damaged file
         raise InputError(f"{path}: not a readable triangle mesh ({err})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError(f"{path}: not a readable triangle mesh (no triangles)")
-    vertices = np.asarray(mesh.vertices, np.float64)
+    vertices, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
     if not np.isfinite(vertices).all():
         raise InputError(f"{path}: mesh vertices are not finite")
-    return vertices, np.asarray(mesh.faces, np.int64)
+    bad = faces[(faces < 0) | (faces >= len(vertices))]
+    if bad.size:
+        raise InputError(f"{path}: a face names vertex {int(bad[0])}, the mesh has "
+                         f"{len(vertices)} (0 to {len(vertices) - 1})")
+    return vertices, faces

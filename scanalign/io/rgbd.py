@@ -20,11 +20,11 @@ from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, range_from_zdepth, vertex_map
 from scanalign.geometry.transforms import invert
 from scanalign.io.png import read_png
-from scanalign.io.sequence import Sequence
+from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.scan import View
 
-_IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
-_INTRINSIC_NAMES = ("intrinsic.json", "camera_intrinsic.json")
+FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
+INTRINSIC_NAMES = ("intrinsic.json", "camera_intrinsic.json")
 
 
 def is_rgbd_recording(folder: Path) -> bool:
@@ -75,7 +75,7 @@ def read_trajectory_log(path: Path) -> list[np.ndarray]:
 
 
 def _frames(folder: Path) -> list[Path]:
-    return sorted((p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES),
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES),
                   key=_frame_order)
 
 
@@ -96,9 +96,9 @@ def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]
     depth_scale: raw depth units per metre (1000 for millimetres).
     """
     folder = Path(folder)
-    intrinsic = next((folder / n for n in _INTRINSIC_NAMES if (folder / n).is_file()), None)
+    intrinsic = next((folder / n for n in INTRINSIC_NAMES if (folder / n).is_file()), None)
     if intrinsic is None:
-        raise InputError(f"{folder}: no {' or '.join(_INTRINSIC_NAMES)} camera intrinsic file")
+        raise InputError(f"{folder}: no {' or '.join(INTRINSIC_NAMES)} camera intrinsic file")
     K, width, height = read_intrinsic(intrinsic)
     colors, depths = _frames(folder / "color"), depth_frames(folder)
     if not depths:
@@ -116,8 +116,11 @@ def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]
     return views
 
 
-def read_recording_sequence(folder: Path, depth_scale: float = 1000.0) -> Sequence:
-    """The recording as a Sequence: views numbered 0.. in frame order, no mesh."""
+def read_scans(folder: Path, depth_scale: float = 1000.0) -> Sequence:
+    """A sequence folder, or an RGB-D recording as a Sequence (views numbered 0.. in frame
+    order, no mesh; depth_scale: its raw depth units per metre)."""
+    if not is_rgbd_recording(folder):
+        return read_sequence(folder)
     views = read_rgbd_recording(folder, depth_scale)
     return Sequence(views, list(range(len(views))), Path(folder), None)
 

@@ -128,7 +128,7 @@ def _check_sequence_args(out: Path, n_views: int, step_deg: float, light: str, s
     if n_views < 2:
         raise InputError(f"a sequence needs at least 2 views, got {n_views}")
     if not 0 < abs(step_deg) < 360:
-        raise InputError(f"step must be a turn of 0 to 360 degrees either way (not 0), got {step_deg}")
+        raise InputError(f"step must be between -360 and 360 degrees, not 0; got {step_deg}")
     if light not in SEQUENCE_LIGHTS:
         raise InputError(f"unknown light mode '{light}' for a sequence "
                          f"(use {', '.join(SEQUENCE_LIGHTS)})")

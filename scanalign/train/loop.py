@@ -142,8 +142,9 @@ class Trainer:
             raise InputError(f"{cfg.out}: holds a previous run; pass --resume or another --out")
         elif self.ctx.is_main:
             # A run that stopped before its first checkpoint left nothing to resume: its
-            # log would only mix with this run's.
-            (cfg.out / LOG_FILE).unlink(missing_ok=True)
+            # log would mix with this run's, and its weights pass for this run's.
+            for name in (LOG_FILE, "best.safetensors", "last.safetensors"):
+                (cfg.out / name).unlink(missing_ok=True)
         self.net = self.model
         if self.ctx.world_size > 1:
             self.net = DistributedDataParallel(self.model)

@@ -33,3 +33,14 @@ def test_a_table_that_fits_stays_one_with_whole_headers():
     text = "\n".join(lines)
     assert "(continued)" not in text and "figure number 10" in text
     assert max(len(line) for line in lines) <= 240
+
+
+def test_a_long_text_cell_wraps_and_leaves_the_first_column_whole():
+    verdict = "ok (the turntable step of 5 pairs and the full turn: " + "waived " * 20 + ")"
+    target = Console(width=80, file=io.StringIO(), color_system=None)
+    print_table("pairs", ("pair", "fitness", "verdict"), [("10->11", "0.812", verdict)],
+                target=target)
+    lines = target.file.getvalue().splitlines()
+    assert all(len(line) <= 80 for line in lines)
+    assert any("10->11" in line for line in lines) and any("0.812" in line for line in lines)
+    assert sum("waived" in line for line in lines) > 2  # wrapped over several lines

@@ -58,6 +58,19 @@ def test_info_of_a_dataset_names_the_scene_it_shows(tmp_path):
     assert f"the views below are the first scene's, {tmp_path / 'test' / '00000'}" in result.output
 
 
+def test_info_warns_of_a_damaged_mesh(tmp_path):
+    folder = _sequence(tmp_path / "seq")
+    (folder / "object.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\n"
+        b"property float y\nproperty float z\nelement face 3\n"
+        b"property list uchar int vertex_indices\nend_header\n" + bytes(20))
+    result = runner.invoke(app, ["info", str(folder)], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "mesh: no" in result.output
+    assert "object.ply: not a readable triangle mesh" in result.output
+    assert "eval --gt would refuse it" in result.output
+
+
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("scanalign ")
@@ -111,11 +124,6 @@ def _bad_cases():
                                      "depth2.png: size 32x24 differs from view 0's 64x48"),
         "not a png": (lambda f: (f / "image1.png").write_bytes(b"junk"),
                       "image1.png: not a readable PNG"),
-        "truncated mesh": (lambda f: (f / "object.ply").write_bytes(
-            b"ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\n"
-            b"property float y\nproperty float z\nelement face 3\n"
-            b"property list uchar int vertex_indices\nend_header\n" + bytes(20)),
-            "object.ply: not a readable triangle mesh"),
     }
 
 

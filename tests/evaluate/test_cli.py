@@ -66,13 +66,16 @@ def test_rgbd_recording_with_its_trajectory(turntable, tmp_path):
     assert result.exit_code == 0, result.output
     report = json.loads((tmp_path / "r.json").read_text())["evaluation"]
     assert report["n_views"] == 4 and len(report["aligned_views"]) >= 2
+    # Against the .log's camera-to-world poses: a pose read the wrong way round would
+    # be tens of degrees off.
+    assert report["trajectory"]["rotation_rmse_deg"] < 2.0
     assert report["surface"] is None  # a recording has no object.ply
     without = as_recording(turntable, tmp_path / "bare", with_trajectory=False)
     result = run(without, "--gt")
     assert result.exit_code == 2 and "has no trajectory .log" in result.output, result.output
 
 
-def test_a_damaged_mesh_is_refused_before_the_alignment(turntable, tmp_path, monkeypatch):
+def test_a_damaged_mesh_is_refused_before_the_alignment(turntable, tmp_path, monkeypatch, capfd):
     folder = tmp_path / "seq"
     shutil.copytree(turntable, folder)
     (folder / "object.ply").write_bytes((turntable / "object.ply").read_bytes()[:3000])
@@ -83,7 +86,9 @@ def test_a_damaged_mesh_is_refused_before_the_alignment(turntable, tmp_path, mon
     monkeypatch.setattr("scanalign.evaluate.sequences.align_sequence", no_alignment)
     result = run(folder, "--gt")
     assert result.exit_code == 2 and "object.ply: not a readable triangle mesh" in result.output
-    assert len(result.output.splitlines()) == 1, result.output  # no Open3D lines around it
+    assert len(result.output.splitlines()) == 1, result.output
+    printed = capfd.readouterr()  # what C++ libraries wrote to the terminal, past CliRunner
+    assert printed.out == "" and printed.err == "", printed
 
 
 def test_without_gt_flag(pair_dataset):
@@ -130,6 +135,18 @@ def test_outputs_never_overwrite_the_input(turntable):
         assert result.exit_code == 2 and "overwrite an input" in result.output, result.output
     assert {p: p.read_bytes() for p in turntable.iterdir()} == before
     (turntable / "notes.md").unlink()
+
+
+def test_no_output_is_added_to_a_recording(turntable, tmp_path):
+    recording = as_recording(turntable, tmp_path / "rec")
+    before = {p: p.read_bytes() for p in recording.rglob("*") if p.is_file()}
+    for option, target in (("--plot", recording / "depth" / "recall.png"),
+                           ("--plot", recording / "color" / "9.png"),
+                           ("--json", recording / "intrinsic.json")):
+        result = run(recording, "--gt", option, target)
+        expected = "overwrite an input" if target.exists() else "where it would be read as input"
+        assert result.exit_code == 2 and expected in result.output, (target, result.output)
+    assert {p: p.read_bytes() for p in recording.rglob("*") if p.is_file()} == before
 
 
 def test_an_output_named_like_an_input_file_is_refused(turntable):

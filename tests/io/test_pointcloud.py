@@ -41,3 +41,23 @@ def test_pose_graphs_that_differ_by_rounding_noise_write_the_same_file(tmp_path)
     back = o3d.io.read_pose_graph(str(a))
     assert len(back.nodes) == 2 and len(back.edges) == 1
     assert np.allclose(back.nodes[1].pose, _pose(0.0), rtol=0, atol=1e-9)
+
+
+def test_a_mesh_face_naming_a_missing_vertex_is_refused(tmp_path):
+    import pytest
+    import trimesh
+
+    from scanalign.errors import InputError
+    from scanalign.io.pointcloud import read_mesh
+
+    path = tmp_path / "object.ply"
+    trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], process=False).export(path)
+    vertices, faces = read_mesh(path)
+    assert len(vertices) == 3 and faces.tolist() == [[0, 1, 2]]
+    data = path.read_bytes()
+    header_end = data.index(b"end_header\n") + len(b"end_header\n")
+    body = bytearray(data[header_end:])
+    body[-4:] = (7).to_bytes(4, "little")  # the face's last index: vertex 7 of 3
+    path.write_bytes(data[:header_end] + bytes(body))
+    with pytest.raises(InputError, match="object.ply: a face names vertex 7, the mesh has 3"):
+        read_mesh(path)

@@ -14,7 +14,7 @@ from scanalign.cli.main import app
 from scanalign.errors import InputError
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.weights import load_weights, save_weights
-from scanalign.train.loop import curriculum, train
+from scanalign.train.loop import Trainer, curriculum, train
 from scanalign.train.sampler import batch_indices
 from tests.train.conftest import tiny_config
 
@@ -73,6 +73,9 @@ def test_a_run_stopped_before_its_first_checkpoint_starts_again(tiny_dataset, tm
     with pytest.raises(_Killed):
         train(cfg, progress=_kill_at(2))
     assert not (cfg.out / "last.pt").exists() and (cfg.out / "metrics.jsonl").exists()
+    (cfg.out / "best.safetensors").write_bytes(b"the stopped run's")
+    Trainer(cfg)  # a new run that has not validated yet has no best weights of its own
+    assert not (cfg.out / "best.safetensors").exists()
     train(cfg)
     assert sorted(_losses(cfg.out)) == [1, 2, 3]  # the stopped run's records are gone
     with pytest.raises(InputError, match="no checkpoint to resume from"):
@@ -144,11 +147,13 @@ def test_train_cli_refuses_a_malformed_scene(tiny_dataset, tmp_path):
 @pytest.mark.parametrize(("option", "value", "message"), [
     ("--lr", "-1", "--lr -1.0: must be a positive number"),
     ("--lr", "nan", "--lr nan: must be a positive number"),
-    ("--val-every", "0", "--val-every, --val-pairs and --train-pairs must be at least 1"),
-    ("--val-pairs", "0", "--val-every, --val-pairs and --train-pairs must be at least 1"),
-    ("--workers", "-1", "--workers and --threads must be 0 or more"),
-    ("--threads", "-1", "--workers and --threads must be 0 or more"),
+    ("--val-every", "0", "--val-every 0: must be at least 1"),
+    ("--val-pairs", "0", "--val-pairs 0: must be at least 1"),
+    ("--train-pairs", "0", "--train-pairs 0: must be at least 1"),
+    ("--workers", "-1", "--workers -1: must be 0 or more"),
+    ("--threads", "-1", "--threads -1: must be 0 or more"),
     ("--device", "tpu", "--device tpu: expected one of auto, cpu, cuda"),
+    ("--device", "cuda:1", "--device cuda:1: expected one of auto, cpu, cuda"),
     ("--size", "16x16", "--size 16x16: the network needs at least 32 pixels each way"),
     ("--checkpoint-minutes", "-2", "--checkpoint-minutes -2.0: must be 0"),
 ])
