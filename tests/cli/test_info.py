@@ -71,6 +71,18 @@ def test_info_warns_of_a_damaged_mesh(tmp_path):
     assert "eval --gt would refuse it" in result.output
 
 
+@pytest.mark.parametrize("module", ["scanalign", "scanalign.cli"])
+def test_runs_as_a_module(module):
+    import subprocess
+    import sys
+
+    from scanalign import __version__
+
+    done = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == f"scanalign {__version__}", done
+
+
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("scanalign ")
