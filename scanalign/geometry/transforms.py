@@ -34,6 +34,12 @@ def relative_pose(R0: np.ndarray, t0: np.ndarray, R1: np.ndarray, t1: np.ndarray
     return make_transform(R01, t1 - R01 @ t0)
 
 
+def is_rotation(R: np.ndarray, atol: float = 1e-4) -> bool:
+    """Whether a (3, 3) matrix is a proper rotation (orthonormal, determinant +1), to
+    `atol` per entry: what a pose read from a file must hold."""
+    return bool(np.allclose(R @ R.T, np.eye(3), atol=atol) and np.linalg.det(R) > 0)
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a rotation in degrees, by atan2(||u||, tr - 1) (stable near 0 and 180)."""
     u = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])

@@ -18,7 +18,7 @@ import numpy as np
 
 from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, range_from_zdepth, vertex_map
-from scanalign.geometry.transforms import invert
+from scanalign.geometry.transforms import invert, is_rotation
 from scanalign.io.png import read_png
 from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.scan import View
@@ -65,9 +65,7 @@ def read_trajectory_log(path: Path) -> list[np.ndarray]:
             raise InputError(f"{path}: non-numeric pose at line {start + 2}") from None
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise InputError(f"{path}: pose at line {start + 2} is not a 4x4 matrix")
-        R = T[:3, :3]
-        if (not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0
-                or not np.allclose(T[3], [0, 0, 0, 1])):
+        if not is_rotation(T[:3, :3]) or not np.allclose(T[3], [0, 0, 0, 1]):
             raise InputError(f"{path}: pose at line {start + 2} is not a rigid transform "
                              "(rotation and translation)")
         poses.append(T)

@@ -12,6 +12,7 @@ import numpy as np
 
 from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, vertex_map
+from scanalign.geometry.transforms import is_rotation
 from scanalign.io.atomic import write_json
 from scanalign.io.png import read_png, write_png
 from scanalign.scan import View
@@ -56,7 +57,7 @@ def read_view_meta(folder: Path, k: int) -> dict:
         if not ("R" in meta and "t" in meta):
             raise InputError(f"{path}: 'R' and 't' must be given together")
         R = _matrix(meta, "R", (3, 3), path)
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        if not is_rotation(R):
             raise InputError(f"{path}: R is not a rotation matrix")
         parsed["R"], parsed["t"] = R, _matrix(meta, "t", (3,), path)
     if "lightPos" in meta:

@@ -94,7 +94,8 @@ def write_contact_sheet(split_folder: Path, out: Path, first: int, count: int) -
     if not split_folder.is_dir():
         raise InputError(f"{split_folder}: is not a folder of pair scenes")
     folders = sorted(p for p in split_folder.iterdir() if p.is_dir() and p.name.isdigit())
-    folders = folders[max(first, 0):max(first, 0) + max(count, 0)]
+    start = max(first, 0)
+    folders = folders[start:start + max(count, 0)]
     if not folders:
         raise InputError(f"{split_folder}: no pair scenes to show")
     write_png(out, contact_sheet(folders))

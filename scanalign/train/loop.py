@@ -28,6 +28,8 @@ from scanalign.train.sampler import StepBatchSampler
 from scanalign.train.validate import loss_target, validate
 
 LOG_FILE = "metrics.jsonl"
+BEST_WEIGHTS = "best.safetensors"
+LAST_WEIGHTS = "last.safetensors"
 
 
 @dataclass(frozen=True)
@@ -143,7 +145,7 @@ class Trainer:
         elif self.ctx.is_main:
             # A run that stopped before its first checkpoint left nothing to resume: its
             # log would mix with this run's, and its weights pass for this run's.
-            for name in (LOG_FILE, "best.safetensors", "last.safetensors"):
+            for name in (LOG_FILE, BEST_WEIGHTS, LAST_WEIGHTS):
                 (cfg.out / name).unlink(missing_ok=True)
         self.net = self.model
         if self.ctx.world_size > 1:
@@ -231,7 +233,7 @@ class Trainer:
         score = metrics["ae_3step"]
         if score < self.best_score:
             self.best_score = score
-            save_weights(self.model, self.cfg.out / "best.safetensors",
+            save_weights(self.model, self.cfg.out / BEST_WEIGHTS,
                          {**self._weights_info(), "validation": json.dumps(metrics)})
 
     def _save(self) -> None:
@@ -239,7 +241,7 @@ class Trainer:
             return
         save_checkpoint(self.cfg.out, self.model, self.optimizer, self.scheduler, self.step,
                         {"best_score": self.best_score})
-        save_weights(self.model, self.cfg.out / "last.safetensors", self._weights_info())
+        save_weights(self.model, self.cfg.out / LAST_WEIGHTS, self._weights_info())
 
     def _weights_info(self) -> dict[str, str]:
         """Metadata every exported weights file carries: step and network resolution."""
