@@ -11,7 +11,7 @@ from scanalign.geometry.torch_ops import warp
 from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.invnet import InvNet, InvNetOutput
 from scanalign.net.pose import Pose, PoseHeads
-from scanalign.net.procrustes import forward_backward_weights, pose_from_maps
+from scanalign.net.procrustes import pose_from_both_directions, pose_from_maps
 
 # The user-facing name of each pose in Flow2PoseOutput -> its attribute.
 POSE_OUTPUTS = {"1step": "one_step", "2step": "two_step", "3step": "three_step",
@@ -64,8 +64,8 @@ class Flow2PoseNet(nn.Module):
 
         detach_flow: the pose heads see the flow without its gradient (early training:
         the pose losses then do not reach INV-Net). backward_flow: also predict F10 (one
-        batched pass with the views swapped) and weight the Procrustes correspondences
-        by forward-backward consistency.
+        batched pass with the views swapped); the Procrustes pose then takes the
+        correspondences of both flows, weighted by forward-backward consistency.
         """
         flow_out, flow_10 = self._flows(image0, image1, normals0, normals1, vertices0,
                                         vertices1, mask0, mask1, backward_flow)
@@ -75,11 +75,12 @@ class Flow2PoseNet(nn.Module):
         warped_vertices1, _ = warp(vertices1, flow, mask1)
         valid = mask0 * inside
         poses = self.pose_heads(normals0, warped_normals1, vertices0, warped_vertices1, valid)
-        weights = valid
-        if flow_10 is not None:
-            weights = valid * forward_backward_weights(flow, flow_10, self.pose_config.fb_sigma)
-        procrustes = pose_from_maps(vertices0, warped_vertices1, weights,
-                                    self.pose_config.procrustes_iterations)
+        iterations = self.pose_config.procrustes_iterations
+        if flow_10 is None:
+            procrustes = pose_from_maps(vertices0, warped_vertices1, valid, iterations)
+        else:
+            procrustes = pose_from_both_directions(vertices0, vertices1, flow, flow_10, mask0,
+                                                   mask1, self.pose_config.fb_sigma, iterations)
         return Flow2PoseOutput(flow_out.flow, flow_out.flows, flow_out.strides, flow_10, valid,
                                poses.one_step, poses.two_step, poses.three_step, procrustes)
 

@@ -1,7 +1,9 @@
 import torch
 
+from scanalign.geometry.torch_ops import warp
 from scanalign.net.procrustes import (
     forward_backward_weights,
+    pose_from_both_directions,
     pose_from_maps,
     robust_procrustes,
     weighted_procrustes,
@@ -85,3 +87,37 @@ class TestForwardBackwardWeights:
         half = forward_backward_weights(flow_01, -flow_01 + torch.tensor([1.0, 0.0]).view(
             1, 2, 1, 1), sigma=1.0)
         assert torch.allclose(half[..., :-3], torch.tensor(0.5))
+
+
+def noisy_pair(seed: int = 6):
+    """Vertex maps (2, 3, 12, 16) of one surface seen at the same pixels under a known
+    pose, flows both ways with independent sub-pixel errors, full masks."""
+    g = torch.Generator().manual_seed(seed)
+    R, t = random_pose(2, seed=seed, dtype=torch.float64)
+    v0 = torch.rand(2, 3, 12, 16, generator=g, dtype=torch.float64) - 0.5
+    v1 = torch.einsum("bij,bjhw->bihw", R, v0) + t[:, :, None, None]
+    flow_01, flow_10 = (0.6 * (torch.rand(2, 2, 12, 16, generator=g, dtype=torch.float64) - 0.5)
+                        for _ in range(2))
+    mask = torch.ones(2, 1, 12, 16, dtype=torch.float64)
+    return v0, v1, flow_01, flow_10, mask, R, t
+
+
+class TestPoseFromBothDirections:
+    def test_recovers_a_known_pose_from_exact_correspondences(self):
+        v0, v1, _, _, mask, R, t = noisy_pair()
+        zero = torch.zeros(2, 2, 12, 16, dtype=torch.float64)
+        pose = pose_from_both_directions(v0, v1, zero, zero, mask, mask, sigma=1.0)
+        assert torch.allclose(pose.R, R, atol=1e-8) and torch.allclose(pose.t, t, atol=1e-8)
+
+    def test_swapping_the_views_gives_the_inverse_pose(self):
+        # Both flows' correspondences in one solve make the pose of (1, 0) the inverse of
+        # the pose of (0, 1); the forward flow alone does not (its errors differ from
+        # the backward flow's).
+        v0, v1, flow_01, flow_10, mask, _, _ = noisy_pair()
+        ahead = pose_from_both_directions(v0, v1, flow_01, flow_10, mask, mask, sigma=1.0)
+        back = pose_from_both_directions(v1, v0, flow_10, flow_01, mask, mask, sigma=1.0)
+        assert torch.allclose(back.R, ahead.R.transpose(1, 2), atol=1e-6)
+        assert torch.allclose(back.t, -(ahead.R.transpose(1, 2) @ ahead.t[..., None])[..., 0],
+                              atol=1e-6)
+        forward_only = pose_from_maps(v1, warp(v0, flow_10)[0], mask)
+        assert not torch.allclose(forward_only.R, ahead.R.transpose(1, 2), atol=1e-4)
