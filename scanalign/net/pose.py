@@ -33,6 +33,20 @@ class Pose:
         R_corr, t_corr = correction.R, correction.t
         return Pose(R_corr @ self.R, (R_corr @ self.t[:, :, None])[:, :, 0] + t_corr)
 
+    def inverse(self) -> Pose:
+        """T_0_from_1: R^T, -R^T t."""
+        R_t = self.R.transpose(1, 2)
+        return Pose(R_t, -(R_t @ self.t[:, :, None])[:, :, 0])
+
+
+def mean_pose(a: Pose, b: Pose) -> Pose:
+    """The mean of two poses of a batch: the rotation nearest (a.R + b.R) / 2 (chordal
+    mean, by SVD; no reflection), the mean translation."""
+    U, _, Vh = torch.linalg.svd((a.R + b.R).double())
+    d = torch.where(torch.det(U @ Vh) < 0, -1.0, 1.0).to(U.dtype)
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    return Pose((U @ D @ Vh).to(a.R.dtype), (a.t + b.t) / 2)
+
 
 class PoseRegressor(nn.Module):
     """[maps (B, C, H, W), validity (B, 1, H, W)] -> (B, outputs).

@@ -35,6 +35,26 @@ class TestFlow2PoseNet:
             assert pose.R.shape == (2, 3, 3) and pose.t.shape == (2, 3)
             assert torch.allclose(torch.det(pose.R), torch.ones(2), atol=1e-5)
 
+    def test_with_the_backward_flow_swapping_the_views_inverts_the_rotations(self):
+        # Each learned rotation is the mean of both directions' and the Procrustes pose
+        # solves on both flows at once, so the pair (1, 0) gets the inverse rotation of
+        # (0, 1), and from Procrustes the inverse pose. (The learned translations are a
+        # plain mean in view 0's frame, which swapping changes.)
+        model, inputs = small_model(), pair_inputs(2, 32, 40)
+        for m in model.pose_heads.modules():  # zero-initialised last layers: identity poses
+            if isinstance(m, torch.nn.Linear):
+                torch.nn.init.normal_(m.weight, std=0.1)
+        swapped = {name[:-1] + str(1 - int(name[-1])): x for name, x in inputs.items()}
+        ahead = model(**inputs, backward_flow=True)
+        back = model(**swapped, backward_flow=True)
+        for name in ("one_step", "two_step", "three_step", "procrustes"):
+            a, b = getattr(ahead, name), getattr(back, name).inverse()
+            assert torch.allclose(a.R, b.R, atol=1e-4)
+        assert torch.allclose(ahead.procrustes.t, back.procrustes.inverse().t, atol=1e-4)
+        plain = model(**inputs)  # one direction: the swapped pair's pose is not the inverse
+        plain_back = model(**swapped).three_step.inverse()
+        assert not torch.allclose(plain.three_step.R, plain_back.R, atol=1e-3)
+
     def test_backward_flow_does_not_change_the_forward_flow(self):
         model, inputs = small_model(), pair_inputs(2, 32, 40)
         plain = model(**inputs).flow

@@ -1,7 +1,8 @@
 import torch
 
 from scanalign.net.config import PoseNetConfig
-from scanalign.net.pose import OneStep, Pose, PoseHeads, TwoStep
+from scanalign.geometry.torch_ops import euler_to_matrix
+from scanalign.net.pose import OneStep, Pose, PoseHeads, TwoStep, mean_pose
 from tests.net.helpers import random_pose
 
 CONFIG = PoseNetConfig(channels=(8, 16, 16), hidden=16)
@@ -73,3 +74,29 @@ class TestPose:
         points = torch.randn(2, 3, 4, 5)
         expected = (R @ points.flatten(2)) + t[:, :, None]
         assert torch.allclose(Pose(R, t).apply(points).flatten(2), expected, atol=1e-6)
+
+    def test_inverse_undoes_the_pose(self):
+        R, t = random_pose(3, seed=7)
+        pose = Pose(R, t)
+        points = torch.rand(3, 3, 4, 5)
+        assert torch.allclose(pose.inverse().apply(pose.apply(points)), points, atol=1e-5)
+
+
+class TestMeanPose:
+    def test_mean_of_opposite_turns_is_their_middle(self):
+        # Turns of +a and -a about one axis, shifted by t and -t: the mean is no turn, no shift.
+        angles = torch.tensor([[0.4, 0.0, 0.0], [0.0, -0.7, 0.0]])
+        R_plus, R_minus = euler_to_matrix(angles), euler_to_matrix(-angles)
+        t = torch.tensor([[0.1, 0.2, 0.3], [-0.3, 0.0, 0.2]])
+        mean = mean_pose(Pose(R_plus, t), Pose(R_minus, -t))
+        assert torch.allclose(mean.R, torch.eye(3).expand(2, 3, 3), atol=1e-6)
+        assert torch.allclose(mean.t, torch.zeros(2, 3))
+
+    def test_mean_is_a_proper_rotation_between_the_two(self):
+        (R_a, t_a), (R_b, t_b) = random_pose(4, seed=8), random_pose(4, seed=9)
+        mean = mean_pose(Pose(R_a, t_a), Pose(R_b, t_b))
+        assert_proper_rotations(mean.R)
+        # Halfway: as far from one as from the other.
+        to_a = torch.linalg.matrix_norm(mean.R - R_a)
+        to_b = torch.linalg.matrix_norm(mean.R - R_b)
+        assert torch.allclose(to_a, to_b, atol=1e-5)
