@@ -13,6 +13,7 @@ import typer
 
 from scanalign.cli.common import (
     ProgressCallback,
+    check_depth_scale,
     console,
     err_console,
     handle_errors,
@@ -73,8 +74,8 @@ def align_command(
     = None,
     preview: Annotated[Path | None, typer.Option(help="Write a before/after picture (.png).")] = None,
     strict: Annotated[bool, typer.Option(help="Fail unless every view is aligned.")] = False,
-    depth_scale: Annotated[float, typer.Option(help="RGB-D recordings: depth units per metre.")]
-    = 1000.0,
+    depth_scale: Annotated[float | None, typer.Option(
+        help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
     from scanalign.fuse import FuseOptions, MeshOptions
@@ -92,8 +93,7 @@ def align_command(
 
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
         raise InputError(f"--voxel {voxel}: must be positive (a size in scene units)")
-    if not (math.isfinite(depth_scale) and depth_scale > 0):
-        raise InputError(f"--depth-scale {depth_scale}: must be positive (raw depth units per metre)")
+    depth_scale = check_depth_scale(scans, depth_scale)
     outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
     check_suffixes({"cloud": (output, ".ply"), "mesh": (mesh, ".ply"), "poses": (poses, ".json"),
                     "pose graph": (pose_graph, ".json"), "preview": (preview, ".png")})

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -20,7 +22,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
-from scanalign.errors import ScanalignError
+from scanalign.errors import InputError, ScanalignError
 
 console = Console()
 err_console = Console(stderr=True)
@@ -66,6 +68,22 @@ class StageProgress(Progress):
     def stop(self) -> None:
         if self.live.is_started:
             super().stop()
+
+
+def check_depth_scale(scans: Path, depth_scale: float | None) -> float:
+    """--depth-scale as given (None: the default), or InputError: not positive, or given
+    for a folder that is not an RGB-D recording (a sequence's depth is in its data JSONs'
+    units; the option would silently do nothing)."""
+    from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording
+
+    if depth_scale is None:
+        return DEFAULT_DEPTH_SCALE
+    if not (math.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"--depth-scale {depth_scale}: must be positive (raw depth units per metre)")
+    if not (Path(scans).is_dir() and is_rgbd_recording(Path(scans))):
+        raise InputError(f"{scans}: --depth-scale applies to RGB-D recordings (color/, depth/, "
+                         "intrinsic JSON), and this is not one")
+    return depth_scale
 
 
 def make_progress() -> Progress:

@@ -9,6 +9,7 @@ import typer
 
 from scanalign.cli.common import (
     ProgressCallback,
+    check_depth_scale,
     console,
     err_console,
     handle_errors,
@@ -39,6 +40,8 @@ def eval_command(
     markdown: Annotated[Path | None, typer.Option(help="Write the tables as markdown here.")] = None,
     plot: Annotated[Path | None, typer.Option(
         help="Write a PNG of recall against the rotation threshold here.")] = None,
+    depth_scale: Annotated[float | None, typer.Option(
+        help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
@@ -48,12 +51,13 @@ def eval_command(
 
     if not gt:
         raise InputError("eval compares with the ground truth: pass --gt")
+    depth_scale = check_depth_scale(path, depth_scale)
     check_suffixes({"JSON": (json_path, ".json"), "markdown": (markdown, ".md"), "plot": (plot, ".png")})
     check_output_paths([json_path, markdown, plot], input_files(path))
     names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None
     with make_progress() as progress:
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
-                                   ProgressCallback(progress))
+                                   ProgressCallback(progress), depth_scale)
     for table in tables(evaluation):
         print_table(table.title, table.columns, table.rows, table.note)
     for warning in evaluation.warnings:

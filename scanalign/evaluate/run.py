@@ -20,6 +20,7 @@ from scanalign.evaluate.report import (
 )
 from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
 from scanalign.io.dataset import is_dataset
+from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE
 
 Evaluation = PairEvaluation | SequenceEvaluation
 Progress = Callable[[str, int, int, str], None]
@@ -27,10 +28,11 @@ Progress = Callable[[str, int, int, str], None]
 
 def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None = None,
                   weights: Path | None = None, limit: int | None = None, seed: int = 0,
-                  progress: Progress | None = None) -> Evaluation:
+                  progress: Progress | None = None,
+                  depth_scale: float = DEFAULT_DEPTH_SCALE) -> Evaluation:
     """A dataset folder (its `split`) or one pair scene -> PairEvaluation; a sequence
     folder or an RGB-D recording -> SequenceEvaluation (`methods` and `limit` apply to
-    pairs only)."""
+    pairs only, `depth_scale` to recordings)."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: does not exist")
@@ -43,7 +45,7 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
                          "by `align` (with the network when weights are found)")
     if limit is not None:
         raise InputError(f"{path}: --limit applies to pair datasets; a sequence is evaluated whole")
-    return evaluate_sequence(path, weights, seed, progress=progress)
+    return evaluate_sequence(path, weights, seed, progress=progress, depth_scale=depth_scale)
 
 
 def tables(evaluation: Evaluation) -> list[Table]:

@@ -30,7 +30,7 @@ from scanalign.evaluate.sequence_metrics import (
 )
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
 from scanalign.io.pointcloud import read_mesh
-from scanalign.io.rgbd import is_rgbd_recording, read_scans
+from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.io.sequence import Sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
@@ -98,19 +98,21 @@ class SequenceEvaluation:
 def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       options: AlignOptions | None = None,
                       progress: Progress | None = None,
-                      classical: bool = False, scanalign_stages: bool = False) -> SequenceEvaluation:
+                      classical: bool = False, scanalign_stages: bool = False,
+                      depth_scale: float = DEFAULT_DEPTH_SCALE) -> SequenceEvaluation:
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
     pair, coarse-to-fine ICP, the pose graph with the loop edge (no network), without
     scanalign's turntable prior and joint refinement unless `scanalign_stages` (an
-    ablation: what those stages do without the network).
+    ablation: what those stages do without the network). depth_scale: a recording's raw
+    depth units per metre.
 
     Raises InputError naming the first data JSON without R, t (a recording without its
     trajectory .log), a damaged object.ply or a named weights file that is missing;
     RegistrationError when nothing aligns.
     """
-    sequence = read_scans(Path(folder))
+    sequence = read_scans(Path(folder), depth_scale)
     check_sequence_ground_truth(sequence)
     # Read before the alignment: a damaged mesh is bad input, found before heavy work.
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None

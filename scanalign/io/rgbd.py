@@ -27,6 +27,10 @@ FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
 INTRINSIC_NAMES = ("intrinsic.json", "camera_intrinsic.json")
 
 
+DEFAULT_DEPTH_SCALE = 1000.0
+"""Raw depth units per metre of a recording unless told: millimetres, as Redwood and most
+RGB-D sensors store depth."""
+
 def is_rgbd_recording(folder: Path) -> bool:
     folder = Path(folder)
     return (folder / "color").is_dir() and (folder / "depth").is_dir()
@@ -88,7 +92,7 @@ def depth_frames(folder: Path) -> list[Path]:
     return _frames(Path(folder) / "depth")
 
 
-def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]:
+def read_rgbd_recording(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> list[View]:
     """Convert a recording into views: range depth (metres), vertex and normal maps.
 
     depth_scale: raw depth units per metre (1000 for millimetres).
@@ -114,7 +118,7 @@ def read_rgbd_recording(folder: Path, depth_scale: float = 1000.0) -> list[View]
     return views
 
 
-def read_scans(folder: Path, depth_scale: float = 1000.0) -> Sequence:
+def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> Sequence:
     """A sequence folder, or an RGB-D recording as a Sequence (views numbered 0.. in frame
     order, no mesh; depth_scale: its raw depth units per metre)."""
     if not is_rgbd_recording(folder):

@@ -140,6 +140,12 @@ def test_bad_numbers(sequence, tmp_path, option, value):
     assert not (tmp_path / "c.ply").exists()
 
 
+def test_depth_scale_is_refused_for_a_sequence_folder(sequence, tmp_path):
+    # A sequence's depth is in its data JSONs' units: the option would do nothing.
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none",
+                           "--depth-scale", "5000"), "applies to RGB-D recordings", tmp_path)
+
+
 def test_a_voxel_coarser_than_the_object_is_warned_about(sequence, tmp_path):
     result = _align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", "--voxel", "5")
     assert result.exit_code == 0, result.output

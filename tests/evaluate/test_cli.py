@@ -33,8 +33,9 @@ def test_sequence(turntable, tiny_weights):
     assert "ATE rotation RMSE" in result.output and "Chamfer" in result.output
 
 
-def as_recording(sequence_folder, out, with_trajectory=True):
-    """The sequence as an RGB-D recording: z-depth in mm, intrinsic JSON, Redwood .log."""
+def as_recording(sequence_folder, out, with_trajectory=True, units_per_metre=1000):
+    """The sequence as an RGB-D recording: z-depth in units_per_metre (mm by default),
+    intrinsic JSON, Redwood .log."""
     import cv2
     import numpy as np
 
@@ -47,8 +48,8 @@ def as_recording(sequence_folder, out, with_trajectory=True):
     lines = []
     for k, view in enumerate(views):
         cv2.imwrite(str(out / "color" / f"{k}.png"), view.image)
-        z_mm = np.where(view.mask, np.rint(view.vertices()[..., 2] * 1000), 0)
-        cv2.imwrite(str(out / "depth" / f"{k}.png"), z_mm.astype(np.uint16))
+        z = np.where(view.mask, np.rint(view.vertices()[..., 2] * units_per_metre), 0)
+        cv2.imwrite(str(out / "depth" / f"{k}.png"), z.astype(np.uint16))
         T_world_from_camera = invert(make_transform(view.R, view.t))
         lines += [f"{k} {k} {len(views)}"] + [" ".join(f"{v:.12g}" for v in row)
                                               for row in T_world_from_camera]
@@ -73,6 +74,26 @@ def test_rgbd_recording_with_its_trajectory(turntable, tmp_path):
     without = as_recording(turntable, tmp_path / "bare", with_trajectory=False)
     result = run(without, "--gt")
     assert result.exit_code == 2 and "has no trajectory .log" in result.output, result.output
+
+
+def test_depth_scale_of_a_recording(turntable, tmp_path):
+    # Depth in 1/5000 m (as TUM stores it): read in mm, every camera would sit 5 times
+    # too far from the object, and the trajectory's shifts would not match the .log.
+    recording = as_recording(turntable, tmp_path / "rec", units_per_metre=5000)
+    errors = {}
+    for scale in ("5000", "1000"):
+        result = run(recording, "--gt", "--depth-scale", scale, "--json", tmp_path / f"{scale}.json")
+        assert result.exit_code == 0, result.output
+        report = json.loads((tmp_path / f"{scale}.json").read_text())["evaluation"]
+        errors[scale] = report["trajectory"]["translation_rmse"]
+    assert errors["5000"] < 0.1 * errors["1000"], errors
+
+
+def test_depth_scale_is_refused_where_it_does_nothing_or_is_not_positive(turntable):
+    result = run(turntable, "--gt", "--depth-scale", "5000")
+    assert result.exit_code == 2 and "applies to RGB-D recordings" in result.output, result.output
+    result = run(turntable, "--gt", "--depth-scale", "0")
+    assert result.exit_code == 2 and "--depth-scale 0.0: must be positive" in result.output
 
 
 def test_a_damaged_mesh_is_refused_before_the_alignment(turntable, tmp_path, monkeypatch, capfd):
