@@ -11,6 +11,20 @@ class TestCostVolume:
         assert fast.shape == (2, 25, 6, 7)
         assert torch.allclose(fast, cost_volume_reference(f0, f1, 2), atol=1e-6)
 
+    def test_gradients_equal_the_naive_reference(self):
+        g = torch.Generator().manual_seed(1)
+        inputs = [torch.randn(2, 4, 5, 9, generator=g, dtype=torch.float64, requires_grad=True)
+                  for _ in range(2)]
+        weights = torch.randn(2, 9, 5, 9, generator=g, dtype=torch.float64)
+        grads = []
+        for volume in (cost_volume, cost_volume_reference):
+            (volume(*inputs, 1) * weights).sum().backward()
+            grads.append([x.grad.clone() for x in inputs])
+            for x in inputs:
+                x.grad = None
+        for fast, naive in zip(*grads, strict=True):
+            assert torch.allclose(fast, naive, atol=1e-10)
+
     def test_a_shifted_copy_peaks_at_its_shift_with_cosine_one(self):
         f1 = torch.randn(1, 8, 12, 12)
         f0 = torch.roll(f1, shifts=(-1, 2), dims=(2, 3))  # f0(x, y) = f1(x - 2, y + 1)
