@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from scanalign.geometry.torch_ops import rotation_angle, warp
+from scanalign.geometry.torch_ops import channel_norm, rotation_angle, warp
 from scanalign.net.flow2pose import Flow2PoseOutput
 from scanalign.net.pose import Pose
 
@@ -75,7 +75,7 @@ class LossTerms:
 
 def masked_epe(flow: torch.Tensor, flow_gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean over valid pixels of ||F - F_gt||_2; (B, 2, H, W) x2, (B, 1, H, W) -> scalar."""
-    epe = (flow - flow_gt).norm(dim=1, keepdim=True)
+    epe = channel_norm(flow - flow_gt)
     return (epe * mask).sum() / mask.sum().clamp_min(1.0)
 
 
@@ -116,7 +116,7 @@ def alignment_error(pose: Pose, vertices0: torch.Tensor, target_vertices: torch.
 
     vertices0, target_vertices (V1 sampled at x + F_gt): (B, 3, H, W); mask (B, 1, H, W).
     """
-    distance = (pose.apply(vertices0) - target_vertices).norm(dim=1, keepdim=True)
+    distance = channel_norm(pose.apply(vertices0) - target_vertices)
     per_sample = (distance * mask).sum((1, 2, 3)) / mask.sum((1, 2, 3)).clamp_min(1.0)
     return per_sample.mean()
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from scanalign.geometry.torch_ops import warp
+from scanalign.geometry.torch_ops import channel_norm, warp
 from scanalign.net.pose import Pose
 
 
@@ -58,7 +58,7 @@ def forward_backward_weights(flow_01: torch.Tensor, flow_10: torch.Tensor,
     """
     with torch.no_grad():
         back, inside = warp(flow_10, flow_01)
-        error = (flow_01 + back).norm(dim=1, keepdim=True)
+        error = channel_norm(flow_01 + back)
         return inside / (1.0 + (error / sigma) ** 2)
 
 

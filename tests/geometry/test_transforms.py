@@ -87,3 +87,13 @@ def test_warp_keeps_invalid_pixels_out():
     warped, valid = torch_ops.warp(image, flow, mask)
     assert warped.max() <= 1.0 + 1e-6
     assert not valid[0, 0, :, 3].any() and not valid[0, 0, :, 4].any()
+
+
+def test_channel_norm_is_the_length_over_channels_with_zero_gradient_at_zero():
+    x = torch.tensor([[[[3.0, 0.0]], [[4.0, 0.0]]]], requires_grad=True)  # (1, 2, 1, 2)
+    lengths = torch_ops.channel_norm(x)
+    assert lengths.shape == (1, 1, 1, 2)
+    assert torch.allclose(lengths, torch.tensor([[[[5.0, 0.0]]]]))
+    lengths.sum().backward()
+    assert torch.allclose(x.grad[0, :, 0, 0], torch.tensor([0.6, 0.8]))
+    assert torch.equal(x.grad[0, :, 0, 1], torch.zeros(2))  # no NaN from the zero vector

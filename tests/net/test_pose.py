@@ -1,7 +1,7 @@
 import torch
 
-from scanalign.net.config import PoseNetConfig
 from scanalign.geometry.torch_ops import euler_to_matrix
+from scanalign.net.config import PoseNetConfig
 from scanalign.net.pose import OneStep, Pose, PoseHeads, TwoStep, mean_pose
 from tests.net.helpers import random_pose
 
