@@ -80,7 +80,7 @@ def check_depth_scale(scans: Path, depth_scale: float | None) -> float:
         return DEFAULT_DEPTH_SCALE
     if not (math.isfinite(depth_scale) and depth_scale > 0):
         raise InputError(f"--depth-scale {depth_scale}: must be positive (raw depth units per metre)")
-    if not (Path(scans).is_dir() and is_rgbd_recording(Path(scans))):
+    if not is_rgbd_recording(scans):
         raise InputError(f"{scans}: --depth-scale applies to RGB-D recordings (color/, depth/, "
                          "intrinsic JSON), and this is not one")
     return depth_scale

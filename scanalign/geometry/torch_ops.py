@@ -17,6 +17,16 @@ def channel_norm(x: torch.Tensor) -> torch.Tensor:
     return (x * x).sum(1, keepdim=True).clamp_min(1e-24).sqrt()
 
 
+def nearest_rotation(M: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) -> the proper rotation nearest each M in the Frobenius norm:
+    U diag(1, 1, d) V^T for M = U S V^T, d = sign det(U V^T) (no reflection).
+    A 3x3 SVD in float64 costs nothing and keeps the backward stable."""
+    U, _, Vh = torch.linalg.svd(M.double())
+    d = torch.where(torch.det(U @ Vh) < 0, -1.0, 1.0).to(U.dtype)
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    return (U @ D @ Vh).to(M.dtype)
+
+
 def euler_to_matrix(angles: torch.Tensor) -> torch.Tensor:
     """R = Rx(theta) Ry(rho) Rz(phi); angles (B, 3) radians -> (B, 3, 3)."""
     theta, rho, phi = angles.unbind(-1)

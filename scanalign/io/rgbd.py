@@ -25,11 +25,10 @@ from scanalign.scan import View
 
 FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
 INTRINSIC_NAMES = ("intrinsic.json", "camera_intrinsic.json")
-
-
 DEFAULT_DEPTH_SCALE = 1000.0
 """Raw depth units per metre of a recording unless told: millimetres, as Redwood and most
 RGB-D sensors store depth."""
+
 
 def is_rgbd_recording(folder: Path) -> bool:
     folder = Path(folder)

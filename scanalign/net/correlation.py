@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from scanalign.geometry.torch_ops import channel_norm
+
 
 def normalise(feat: torch.Tensor) -> torch.Tensor:
     """(B, C, H, W) -> each channel minus its image mean, then unit length over channels.
@@ -13,9 +15,8 @@ def normalise(feat: torch.Tensor) -> torch.Tensor:
     the costs at initialisation, where they would all be close to one.
     """
     centred = feat - feat.mean((2, 3), keepdim=True)
-    # F.normalize's norm over the channels of an NCHW map is a strided reduction, 5-10x
-    # slower on the CPU than this sum of squares (the same 1e-12 floor on the length).
-    return centred * torch.rsqrt((centred * centred).sum(1, keepdim=True).clamp_min(1e-24))
+    # Not F.normalize: its norm over the channels of an NCHW map is slow on the CPU.
+    return centred / channel_norm(centred)
 
 
 def cost_volume(feat0: torch.Tensor, feat1: torch.Tensor, max_displacement: int) -> torch.Tensor:

@@ -11,7 +11,11 @@ from scanalign.geometry.torch_ops import warp
 from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.invnet import InvNet, InvNetOutput
 from scanalign.net.pose import Pose, PoseEstimates, PoseHeads, mean_pose
-from scanalign.net.procrustes import pose_from_both_directions, pose_from_maps
+from scanalign.net.procrustes import (
+    forward_backward_weights,
+    pose_from_both_directions,
+    pose_from_maps,
+)
 
 # The user-facing name of each pose in Flow2PoseOutput -> its attribute.
 POSE_OUTPUTS = {"1step": "one_step", "2step": "two_step", "3step": "three_step",
@@ -76,29 +80,24 @@ class Flow2PoseNet(nn.Module):
         warped_vertices1, _ = warp(vertices1, flow, mask1)
         valid = mask0 * inside
         poses = self.pose_heads(normals0, warped_normals1, vertices0, warped_vertices1, valid)
-        if flow_10 is not None:
-            poses = self._both_directions(poses, flow_10, normals0, normals1, vertices0,
-                                          vertices1, mask0, mask1)
         iterations = self.pose_config.procrustes_iterations
         if flow_10 is None:
             procrustes = pose_from_maps(vertices0, warped_vertices1, valid, iterations)
         else:
-            procrustes = pose_from_both_directions(vertices0, vertices1, flow, flow_10, mask0,
-                                                   mask1, self.pose_config.fb_sigma, iterations)
+            # The swapped pair (view 1 -> view 0) on the backward flow: warped N0(y) =
+            # N0(y + F10) ~ R^T N1(y).
+            warped_normals0, inside0 = warp(normals0, flow_10, mask0)
+            warped_vertices0, _ = warp(vertices0, flow_10, mask0)
+            valid10 = mask1 * inside0
+            back = self.pose_heads(normals1, warped_normals0, vertices1, warped_vertices0, valid10)
+            poses = _mean_with_inverse(poses, back)
+            sigma = self.pose_config.fb_sigma
+            procrustes = pose_from_both_directions(
+                vertices0, warped_vertices1, valid * forward_backward_weights(flow, flow_10, sigma),
+                vertices1, warped_vertices0, valid10 * forward_backward_weights(flow_10, flow, sigma),
+                iterations)
         return Flow2PoseOutput(flow_out.flow, flow_out.flows, flow_out.strides, flow_10, valid,
                                poses.one_step, poses.two_step, poses.three_step, procrustes)
-
-    def _both_directions(self, poses: PoseEstimates, flow_10: torch.Tensor, normals0,
-                         normals1, vertices0, vertices1, mask0, mask1) -> PoseEstimates:
-        """Each learned pose averaged with the inverse of its pose for the swapped pair
-        (view 1 -> view 0, on the backward flow): the two err partly independently
-        (3 Step AE on the 30-60 degree benchmark pairs: 0.055 one way, 0.049 averaged)."""
-        warped_normals0, inside = warp(normals0, flow_10, mask0)
-        warped_vertices0, _ = warp(vertices0, flow_10, mask0)
-        back = self.pose_heads(normals1, warped_normals0, vertices1, warped_vertices0,
-                               mask1 * inside)
-        return PoseEstimates(*(mean_pose(getattr(poses, name), getattr(back, name).inverse())
-                               for name in ("one_step", "two_step", "three_step")))
 
     def _flows(self, image0, image1, normals0, normals1, vertices0, vertices1, mask0, mask1,
                backward_flow: bool) -> tuple[InvNetOutput, torch.Tensor | None]:
@@ -111,3 +110,11 @@ class Flow2PoseNet(nn.Module):
         batch = image0.shape[0]
         forward = InvNetOutput(out.flow[:batch], [f[:batch] for f in out.flows], out.strides)
         return forward, out.flow[batch:]
+
+
+def _mean_with_inverse(poses: PoseEstimates, swapped: PoseEstimates) -> PoseEstimates:
+    """Each learned pose averaged with the inverse of its pose for the swapped pair: the
+    two err partly independently (3 Step AE on the 30-60 degree benchmark pairs: 0.055
+    one way, 0.049 averaged)."""
+    return PoseEstimates(*(mean_pose(getattr(poses, name), getattr(swapped, name).inverse())
+                           for name in ("one_step", "two_step", "three_step")))

@@ -12,7 +12,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from scanalign.geometry.torch_ops import euler_to_matrix
+from scanalign.geometry.torch_ops import euler_to_matrix, nearest_rotation
 from scanalign.net.config import PoseNetConfig
 from scanalign.net.layers import conv
 
@@ -41,11 +41,8 @@ class Pose:
 
 def mean_pose(a: Pose, b: Pose) -> Pose:
     """The mean of two poses of a batch: the rotation nearest (a.R + b.R) / 2 (chordal
-    mean, by SVD; no reflection), the mean translation."""
-    U, _, Vh = torch.linalg.svd((a.R + b.R).double())
-    d = torch.where(torch.det(U @ Vh) < 0, -1.0, 1.0).to(U.dtype)
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    return Pose((U @ D @ Vh).to(a.R.dtype), (a.t + b.t) / 2)
+    mean), the mean translation."""
+    return Pose(nearest_rotation(a.R + b.R), (a.t + b.t) / 2)
 
 
 class PoseRegressor(nn.Module):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from scanalign.geometry.torch_ops import channel_norm, warp
+from scanalign.geometry.torch_ops import channel_norm, nearest_rotation, warp
 from scanalign.net.pose import Pose
 
 
@@ -21,12 +21,7 @@ def weighted_procrustes(source: torch.Tensor, target: torch.Tensor,
     q_mean = (w[..., None] * target).sum(1)
     p, q = source - p_mean[:, None], target - q_mean[:, None]
     H = (w[..., None] * p).transpose(1, 2) @ q
-    # A 3x3 SVD in float64 costs nothing and keeps the backward stable.
-    U, _, Vh = torch.linalg.svd(H.double())
-    V, Ut = Vh.transpose(1, 2), U.transpose(1, 2)
-    d = torch.where(torch.det(V @ Ut) < 0, -1.0, 1.0).to(V.dtype)
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    R = (V @ D @ Ut).to(source.dtype)
+    R = nearest_rotation(H.transpose(1, 2))  # V diag(1, 1, d) U^T
     return Pose(R, q_mean - (R @ p_mean[:, :, None])[:, :, 0])
 
 
@@ -74,23 +69,20 @@ def pose_from_maps(vertices0: torch.Tensor, warped_vertices1: torch.Tensor,
     return robust_procrustes(source, target, weights.flatten(1), iterations)
 
 
-def pose_from_both_directions(vertices0: torch.Tensor, vertices1: torch.Tensor,
-                              flow_01: torch.Tensor, flow_10: torch.Tensor,
-                              mask0: torch.Tensor, mask1: torch.Tensor, sigma: float,
+def pose_from_both_directions(vertices0: torch.Tensor, warped_vertices1: torch.Tensor,
+                              weights01: torch.Tensor, vertices1: torch.Tensor,
+                              warped_vertices0: torch.Tensor, weights10: torch.Tensor,
                               iterations: int = 3) -> Pose:
-    """Robust Procrustes on the correspondences of both flows, one solve: V0(x) <-> V1(x +
-    F01(x)) for the pixels x of view 0 and V0(y + F10(y)) <-> V1(y) for the pixels y of
-    view 1, each weighted by validity and forward-backward consistency.
+    """Robust Procrustes on the correspondences of both flows, one solve: V0(x) <-> warped
+    V1(x) = V1(x + F01(x)) for the pixels x of view 0 and warped V0(y) = V0(y + F10(y))
+    <-> V1(y) for the pixels y of view 1.
 
-    vertices0/1: (B, 3, H, W); flow_01/10: (B, 2, H, W) pixels; mask0/1: (B, 1, H, W).
-    Returns T_1_from_0. The backward flow's errors are partly independent of the
-    forward flow's, so the pose from both is steadier than from either (30-60 degree
-    benchmark pairs within 5 degrees: 50 % forward only, 55 % both).
+    vertices0/1, warped_vertices1/0: (B, 3, H, W); weights01/10: (B, 1, H, W) (validity x
+    forward-backward consistency of each direction). Returns T_1_from_0. The backward
+    flow's errors are partly independent of the forward flow's, so the pose from both is
+    steadier than from either (30-60 degree benchmark pairs within 5 degrees: 50 %
+    forward only, 55 % both).
     """
-    warped_vertices1, inside1 = warp(vertices1, flow_01, mask1)
-    warped_vertices0, inside0 = warp(vertices0, flow_10, mask0)
-    weights01 = mask0 * inside1 * forward_backward_weights(flow_01, flow_10, sigma)
-    weights10 = mask1 * inside0 * forward_backward_weights(flow_10, flow_01, sigma)
     source = torch.cat([vertices0, warped_vertices0], 3).flatten(2).transpose(1, 2)
     target = torch.cat([warped_vertices1, vertices1], 3).flatten(2).transpose(1, 2)
     weights = torch.cat([weights01, weights10], 3).flatten(1)

@@ -102,11 +102,21 @@ def noisy_pair(seed: int = 6):
     return v0, v1, flow_01, flow_10, mask, R, t
 
 
+def both_directions(v0, v1, flow_01, flow_10, mask, sigma):
+    """pose_from_both_directions on the maps warped by each flow, weighted as the network
+    weights them (validity x forward-backward consistency)."""
+    warped1, inside1 = warp(v1, flow_01, mask)
+    warped0, inside0 = warp(v0, flow_10, mask)
+    return pose_from_both_directions(
+        v0, warped1, mask * inside1 * forward_backward_weights(flow_01, flow_10, sigma),
+        v1, warped0, mask * inside0 * forward_backward_weights(flow_10, flow_01, sigma))
+
+
 class TestPoseFromBothDirections:
     def test_recovers_a_known_pose_from_exact_correspondences(self):
         v0, v1, _, _, mask, R, t = noisy_pair()
         zero = torch.zeros(2, 2, 12, 16, dtype=torch.float64)
-        pose = pose_from_both_directions(v0, v1, zero, zero, mask, mask, sigma=1.0)
+        pose = both_directions(v0, v1, zero, zero, mask, sigma=1.0)
         assert torch.allclose(pose.R, R, atol=1e-8) and torch.allclose(pose.t, t, atol=1e-8)
 
     def test_swapping_the_views_gives_the_inverse_pose(self):
@@ -114,8 +124,8 @@ class TestPoseFromBothDirections:
         # the pose of (0, 1); the forward flow alone does not (its errors differ from
         # the backward flow's).
         v0, v1, flow_01, flow_10, mask, _, _ = noisy_pair()
-        ahead = pose_from_both_directions(v0, v1, flow_01, flow_10, mask, mask, sigma=1.0)
-        back = pose_from_both_directions(v1, v0, flow_10, flow_01, mask, mask, sigma=1.0)
+        ahead = both_directions(v0, v1, flow_01, flow_10, mask, sigma=1.0)
+        back = both_directions(v1, v0, flow_10, flow_01, mask, sigma=1.0)
         assert torch.allclose(back.R, ahead.R.transpose(1, 2), atol=1e-6)
         assert torch.allclose(back.t, -(ahead.R.transpose(1, 2) @ ahead.t[..., None])[..., 0],
                               atol=1e-6)
