@@ -194,7 +194,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     t_pairwise = clock.lap()
     pairs, step, rechecked = _turntable(clouds, pairs, options, progress)
     t_turntable = clock.lap()
-    loop = _wants_loop(pairs, options)
+    loop = _wants_loop(pairs, step, len(views), options)
     pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
     pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
                                                   options, progress)
@@ -203,7 +203,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     graph = _optimise(views, pairs, clouds[0].size, options, progress)
     reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
                     for key, result in pairs)
-    warnings = _check_aligned(len(views), reports, graph, options)
+    warnings = _check_aligned(len(views), reports, graph, options) + _order_warnings(reports, step)
     if options.loop and len(views) < 3:
         warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
                      "the pair already registered",)
@@ -402,12 +402,18 @@ def _with_step(result: PairResult, source: ScanCloud, target: ScanCloud, step: C
                       options.register, waive=step.describe())
 
 
-def _wants_loop(pairs: list[_Pair], options: AlignOptions) -> bool:
-    """Forced, refused, or detected from the chained odometry (registered pairs)."""
+def _wants_loop(pairs: list[_Pair], step: CommonStep | None, n_views: int,
+                options: AlignOptions) -> bool:
+    """Forced, refused, or detected: from the chained odometry (registered pairs), or
+    from the common turntable step making a full turn in n_views steps. The step sees
+    the turn where one wrong pair that passed its verdict spoils the chain's sum; the
+    loop edge then lets the pose graph reach the views beyond that pair."""
     if len(pairs) < 2:
         return False
     if options.loop is not None:
         return options.loop
+    if step is not None and options.turntable is not None and is_full_turn(step, n_views, options.turntable):
+        return True
     return closes_loop([result.T_1_from_0 if result.ok else None for _, result in pairs])
 
 
@@ -471,6 +477,23 @@ def _write_back(graph: GraphResult, T_world_from_view: dict[int, np.ndarray]) ->
     for i, view in enumerate(graph.views):
         if view in T_world_from_view:
             graph.pose_graph.nodes[i].pose = T_world_from_view[view]
+
+
+def _order_warnings(reports: Sequence[PairReport], step: CommonStep | None) -> tuple[str, ...]:
+    """The kept odometry pairs that do not turn by about one common step: backwards,
+    or by several steps, as views out of turntable order or a missing view make them."""
+    if step is None:
+        return ()
+    warnings = []
+    for r in reports:
+        if r.kind != "odometry" or not r.registered or r.pruned:
+            continue
+        turn = step.turn_deg(r.T_target_from_source)
+        if not 0.5 < turn / step.angle_deg() < 1.5:
+            warnings.append(f"pair {r.source}->{r.target} turns {turn:.1f}° about the turntable "
+                            f"axis, the common step {step.angle_deg():.1f}°: views out of order "
+                            "or missing, or a wrong pose?")
+    return tuple(warnings)
 
 
 def _joint_warnings(joint: JointResult | None) -> tuple[str, ...]:

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from scanalign.geometry.transforms import rotation_angle_deg
 
@@ -75,6 +76,16 @@ class CommonStep:
     def contains(self, T: np.ndarray, size: float, options: TurntableOptions) -> bool:
         angle, shift = step_difference(T, self.T, size)
         return angle <= self.window_deg(options) and shift < options.agree_shift
+
+    def angle_deg(self) -> float:
+        return rotation_angle_deg(self.T[:3, :3])
+
+    def turn_deg(self, T: np.ndarray) -> float:
+        """The signed rotation (degrees) of the (4, 4) pose T about the step's axis,
+        positive the way the step turns: -45 for a 45-degree step taken backwards."""
+        axis = Rotation.from_matrix(self.T[:3, :3]).as_rotvec()
+        axis /= max(float(np.linalg.norm(axis)), 1e-12)
+        return float(np.degrees(Rotation.from_matrix(T[:3, :3]).as_rotvec() @ axis))
 
 
 def common_step(steps: Sequence[np.ndarray], size: float,

@@ -219,6 +219,22 @@ class TestAlignSequence:
         assert len(result.aligned_views) == 4
         assert max(world_errors_deg(result, views).values()) < 1.0
 
+    def test_views_out_of_order_close_the_loop_from_the_step_and_are_reported(self):
+        # Views 3 and 5 swapped: 2 -> 3 and 5 -> 6 turn by 135 degrees and fail, 3 -> 4
+        # and 4 -> 5 turn backwards, so the chained odometry comes nowhere near 360
+        # degrees. The common 45-degree step still makes a full turn: the loop edge is
+        # registered, and the views beyond the broken link join view 0.
+        views = list(cached_turntable(8, 45))
+        views[3], views[5] = views[5], views[3]
+        options = AlignOptions(register=RegisterOptions(fallback=False))
+        result = align_sequence(views, options, pose_estimator=gt_estimator)
+        assert result.loop_closed
+        assert result.aligned_views == (0, 1, 2, 6, 7)
+        assert max(world_errors_deg(result, views).values()) < 1.0
+        backwards = [w for w in result.warnings if "about the turntable axis" in w]
+        assert [w.split(" turns ")[0] for w in backwards] == ["pair 3->4", "pair 4->5"]
+        assert all("turns -45.0°" in w for w in backwards)
+
     def test_joint_refinement_tightens_loose_pairwise_poses(self):
         # Pairwise ICP cut to two coarse iterations leaves the graph's views off by
         # about half a degree to a degree; the joint refinement pulls them in.

@@ -104,3 +104,13 @@ def test_waiving_keeps_the_hard_failures():
     assert waived.failures == ("fitness", "visibility") and not waived.ok
     soft_only = Verdict(0.5, 0.7, 0.0, 20.0, 0.0, ("rmse",), soft=("rmse",)).waive_soft("step")
     assert soft_only.ok and soft_only.summary == "ok (step: rmse)"
+
+
+def test_turn_about_the_step_axis_is_signed():
+    found = common_step([step(45.0)] * 4, SIZE)
+    assert found.angle_deg() == pytest.approx(45.0)
+    assert found.turn_deg(step(45.0)) == pytest.approx(45.0)
+    assert found.turn_deg(np.linalg.inv(step(45.0))) == pytest.approx(-45.0)
+    assert found.turn_deg(step(135.0)) == pytest.approx(135.0)
+    # A turn about a perpendicular axis is no turn about the turntable's.
+    assert found.turn_deg(step(30.0, axis=(1, 0, 0))) == pytest.approx(0.0, abs=1e-9)

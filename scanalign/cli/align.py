@@ -12,6 +12,7 @@ from typing import Annotated
 import typer
 
 from scanalign.cli.common import (
+    THREADS_HELP,
     ProgressCallback,
     check_depth_scale,
     console,
@@ -19,9 +20,9 @@ from scanalign.cli.common import (
     handle_errors,
     make_progress,
     print_table,
+    use_threads,
 )
 from scanalign.errors import InputError
-from scanalign.geometry.transforms import rotation_angle_deg
 
 
 class PoseChoice(str, Enum):
@@ -76,6 +77,7 @@ def align_command(
     strict: Annotated[bool, typer.Option(help="Fail unless every view is aligned.")] = False,
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
     from scanalign.fuse import FuseOptions, MeshOptions
@@ -94,6 +96,7 @@ def align_command(
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
         raise InputError(f"--voxel {voxel}: must be positive (a size in scene units)")
     depth_scale = check_depth_scale(scans, depth_scale)
+    use_threads(threads)
     outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
     check_suffixes({"cloud": (output, ".ply"), "mesh": (mesh, ".ply"), "poses": (poses, ".json"),
                     "pose graph": (pose_graph, ".json"), "preview": (preview, ".png")})
@@ -158,11 +161,12 @@ def _summary(result, seconds: float, outputs) -> None:
     print_table("pairs", ("pair", "kind", "method", "step °", "fitness", "rmse %", "verdict"), rows)
     t = result.times
     console.print(f"aligned {len(result.aligned_views)}/{result.n_views} views; loop closed: "
-                  f"{'yes' if result.loop_closed else 'no'}, correction {result.loop_correction_deg:.2f}°; "
+                  f"{'yes' if result.loop_closed else 'no'}; "
+                  f"pose-graph correction {result.loop_correction_deg:.2f}°; "
                   f"joint refinement {_joint_summary(result.joint)}; "
                   f"{len(result.cloud.points)} points", soft_wrap=True)
     if result.turntable_step is not None:
-        console.print(f"turntable step {rotation_angle_deg(result.turntable_step.T[:3, :3]):.1f}°; "
+        console.print(f"turntable step {result.turntable_step.angle_deg():.1f}°; "
                       f"{len(result.rechecked)} pair(s) registered again from it")
     console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, "
                   f"turntable {t.turntable:.2f} s, loop {t.loop:.2f} s, "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
@@ -24,8 +25,22 @@ from rich.text import Text
 
 from scanalign.errors import InputError, ScanalignError
 
-console = Console()
-err_console = Console(stderr=True)
+LOG_WIDTH = 160
+"""Columns of what goes to a file or a pipe (a terminal, or $COLUMNS, sets its own): a log
+line is not split mid-value, a table's columns stay in one table."""
+
+
+def make_console(stderr: bool = False) -> Console:
+    """A console that wraps at the terminal's width, and never wraps printed lines when
+    writing to a log."""
+    terminal = Console(stderr=stderr)
+    if terminal.is_terminal or "COLUMNS" in os.environ:
+        return terminal
+    return Console(stderr=stderr, width=LOG_WIDTH, soft_wrap=True)
+
+
+console = make_console()
+err_console = make_console(stderr=True)
 
 EXIT_BAD_INPUT = 2
 
@@ -84,6 +99,20 @@ def check_depth_scale(scans: Path, depth_scale: float | None) -> float:
         raise InputError(f"{scans}: --depth-scale applies to RGB-D recordings (color/, depth/, "
                          "intrinsic JSON), and this is not one")
     return depth_scale
+
+
+THREADS_HELP = ("Threads of the network (0: one per core). On a machine where other work "
+                "holds cores, fewer are faster: a waiting thread stalls the others.")
+
+
+def use_threads(threads: int) -> None:
+    """Set torch's threads from --threads (0 keeps torch's default), or InputError."""
+    if threads < 0:
+        raise InputError(f"--threads {threads}: must be 0 (one per core) or more")
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def make_progress() -> Progress:

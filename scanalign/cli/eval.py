@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from scanalign.cli.common import (
+    THREADS_HELP,
     ProgressCallback,
     check_depth_scale,
     console,
@@ -15,6 +16,7 @@ from scanalign.cli.common import (
     handle_errors,
     make_progress,
     print_table,
+    use_threads,
 )
 from scanalign.errors import InputError
 
@@ -42,6 +44,7 @@ def eval_command(
         help="Write a PNG of recall against the rotation threshold here.")] = None,
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
@@ -52,6 +55,7 @@ def eval_command(
     if not gt:
         raise InputError("eval compares with the ground truth: pass --gt")
     depth_scale = check_depth_scale(path, depth_scale)
+    use_threads(threads)
     check_suffixes({"JSON": (json_path, ".json"), "markdown": (markdown, ".md"), "plot": (plot, ".png")})
     check_output_paths([json_path, markdown, plot], input_files(path))
     names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None

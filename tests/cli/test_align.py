@@ -140,6 +140,22 @@ def test_bad_numbers(sequence, tmp_path, option, value):
     assert not (tmp_path / "c.ply").exists()
 
 
+def test_threads_set_the_network_threads_and_a_negative_count_is_refused(sequence, tmp_path,
+                                                                           tiny_weights):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        result = _align(sequence, "-o", tmp_path / "c.ply", "--weights", tiny_weights,
+                        "--threads", "1")
+        assert result.exit_code == 0, result.output
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    (tmp_path / "c.ply").unlink()
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--threads", "-1"),
+                    "--threads -1: must be 0 (one per core) or more", tmp_path)
+
+
 def test_depth_scale_is_refused_for_a_sequence_folder(sequence, tmp_path):
     # A sequence's depth is in its data JSONs' units: the option would do nothing.
     _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none",

@@ -1,10 +1,10 @@
-"""The CLI's table printer: figures never break, whatever the console's width."""
+"""The CLI's consoles and table printer: figures never break, whatever the console's width."""
 
 import io
 
 from rich.console import Console
 
-from scanalign.cli.common import print_table
+from scanalign.cli.common import LOG_WIDTH, make_console, print_table
 
 COLUMNS = ("method", *(f"figure number {k}" for k in range(11)))
 ROWS = [("fpfh-ransac+icp", *(f"{1000 * k + 0.12345:.4f}" for k in range(11))),
@@ -44,3 +44,19 @@ def test_a_long_text_cell_wraps_and_leaves_the_first_column_whole():
     assert all(len(line) <= 80 for line in lines)
     assert any("10->11" in line for line in lines) and any("0.812" in line for line in lines)
     assert sum("waived" in line for line in lines) > 2  # wrapped over several lines
+
+
+def test_a_log_file_gets_whole_lines_and_wide_tables(monkeypatch):
+    monkeypatch.delenv("COLUMNS", raising=False)
+    console = make_console()  # pytest captures stdout: not a terminal
+    assert not console.is_terminal and console.width == LOG_WIDTH
+    with console.capture() as captured:
+        console.print("time: prepare 0.07 s, " * 12)
+    assert captured.get().count("\n") == 1  # one line, however long
+    lines = _printed(console.width)
+    assert "poses (continued)" not in "\n".join(lines)
+
+
+def test_columns_set_by_the_user_win(monkeypatch):
+    monkeypatch.setenv("COLUMNS", "72")
+    assert make_console(stderr=True).width == 72

@@ -96,6 +96,11 @@ def test_depth_scale_is_refused_where_it_does_nothing_or_is_not_positive(turntab
     assert result.exit_code == 2 and "--depth-scale 0.0: must be positive" in result.output
 
 
+def test_a_negative_thread_count_is_refused(turntable):
+    result = run(turntable, "--gt", "--threads", "-2")
+    assert result.exit_code == 2 and "--threads -2: must be 0" in result.output, result.output
+
+
 def test_a_damaged_mesh_is_refused_before_the_alignment(turntable, tmp_path, monkeypatch, capfd):
     folder = tmp_path / "seq"
     shutil.copytree(turntable, folder)
