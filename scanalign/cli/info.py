@@ -3,19 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.table import Table
 
-from scanalign.cli.common import console, handle_errors
+from scanalign.cli.common import check_depth_scale, console, handle_errors
 from scanalign.io.describe import PathSummary, depth_span, describe
 
 
 @handle_errors
-def info_command(path: Path = typer.Argument(
-        ..., help="A sequence, pair scene or dataset folder, or an RGB-D recording.")):
-    """Describe views, resolution, valid pixels, depth range and what ground truth is there."""
-    summary = describe(path)
+def info_command(
+    path: Annotated[Path, typer.Argument(
+        help="A sequence, pair scene or dataset folder, or an RGB-D recording.")],
+    depth_scale: Annotated[float | None, typer.Option(
+        help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
+) -> None:
+    """Describe views, resolution, valid pixels, depth range, where the normals come from
+    and what ground truth is there."""
+    summary = describe(path, check_depth_scale(path, depth_scale))
     console.print(f"[bold]{summary.path}[/]: {summary.kind}")
     if summary.kind == "dataset":
         _print_dataset(summary)
@@ -48,12 +54,17 @@ def _print_views(summary: PathSummary) -> None:
     console.print(f"  ground-truth poses: {_yes(summary.has_ground_truth_poses)}, "
                   f"flow: {_yes(summary.has_flow)}, dense flow: {_yes(summary.has_dense_flow)}, "
                   f"mesh: {_yes(summary.has_mesh)}")
-    table = Table("view", "size", "valid pixels", "depth min", "depth max", "pose")
+    table = Table("view", "size", "valid pixels", "depth min", "depth max", "normals", "pose")
     for v in summary.views:
         table.add_row(str(v.view_id), f"{v.width}x{v.height}",
                       f"{v.valid_pixels} ({100 * v.valid_pixels / (v.width * v.height):.0f} %)",
-                      f"{v.depth_min:.3f}", f"{v.depth_max:.3f}", _yes(v.has_pose))
+                      f"{v.depth_min:.3f}", f"{v.depth_max:.3f}",
+                      "file" if v.normals == "file" else "from depth", _yes(v.has_pose))
     console.print(table)
+    computed = [v.view_id for v in summary.views if v.normals == "depth"]
+    if summary.kind in ("sequence", "pair") and computed:
+        console.print(f"  no normal<k>.png for view(s) {', '.join(map(str, computed))}: their normals "
+                      "are computed from the depth", highlight=False)
 
 
 def _print_align_problems(summary: PathSummary) -> None:

@@ -11,7 +11,7 @@ from scanalign.errors import InputError
 from scanalign.io.dataset import SPLITS, is_dataset, list_scenes, read_manifest
 from scanalign.io.pairs import read_pair
 from scanalign.io.pointcloud import read_mesh
-from scanalign.io.rgbd import is_rgbd_recording, read_rgbd_recording
+from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_rgbd_recording
 from scanalign.io.sequence import read_sequence
 from scanalign.scan import View
 
@@ -25,6 +25,9 @@ class ViewSummary:
     depth_min: float
     depth_max: float
     has_pose: bool
+    normals: str = "file"
+    """Where the normals come from: "file" (normal<k>.png) or "depth" (computed from
+    the vertex map, as for a view without its normal file or an RGB-D recording)."""
 
 
 @dataclass
@@ -49,25 +52,30 @@ class PathSummary:
         return bool(self.views) and all(v.has_pose for v in self.views)
 
 
-def summarise_view(view_id: int, view: View) -> ViewSummary:
+def summarise_view(view_id: int, view: View, folder: Path | None = None) -> ViewSummary:
+    """folder: where the view's files are (None: a recording, normals from depth)."""
     valid = view.depth[view.mask]
+    has_normals = folder is not None and (folder / f"normal{view_id}.png").is_file()
     return ViewSummary(view_id, view.shape[1], view.shape[0], int(valid.size),
-                       float(valid.min()), float(valid.max()), view.has_pose)
+                       float(valid.min()), float(valid.max()), view.has_pose,
+                       "file" if has_normals else "depth")
 
 
-def describe(path: Path) -> PathSummary:
-    """Read what is at `path` (checking it) and summarise it."""
+def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> PathSummary:
+    """Read what is at `path` (checking it) and summarise it; depth_scale: an RGB-D
+    recording's raw depth units per metre."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: does not exist")
     if path.is_dir() and is_dataset(path):
         return _describe_dataset(path)
     if path.is_dir() and is_rgbd_recording(path):
-        views = read_rgbd_recording(path)
+        views = read_rgbd_recording(path, depth_scale)
         return PathSummary(path, "rgbd", [summarise_view(i, v) for i, v in enumerate(views)])
     if (path / "flow0.png").is_file():
         pair = read_pair(path)
-        return PathSummary(path, "pair", [summarise_view(0, pair.view0), summarise_view(1, pair.view1)],
+        return PathSummary(path, "pair", [summarise_view(0, pair.view0, path),
+                                          summarise_view(1, pair.view1, path)],
                            has_flow=pair.flow01 is not None,
                            has_dense_flow=pair.flowdense01 is not None)
     seq = read_sequence(path)
@@ -77,7 +85,8 @@ def describe(path: Path) -> PathSummary:
             read_mesh(seq.mesh_path)
         except InputError as err:
             problem = str(err)
-    return PathSummary(path, "sequence", [summarise_view(k, v) for k, v in zip(seq.view_ids, seq.views)],
+    views = [summarise_view(k, v, path) for k, v in zip(seq.view_ids, seq.views)]
+    return PathSummary(path, "sequence", views,
                        has_mesh=seq.mesh_path is not None and problem is None, mesh_problem=problem)
 
 
@@ -89,7 +98,7 @@ def _describe_dataset(path: Path) -> PathSummary:
     if first is not None:
         summary.shown_scene = first
         pair = read_pair(first)
-        summary.views = [summarise_view(0, pair.view0), summarise_view(1, pair.view1)]
+        summary.views = [summarise_view(0, pair.view0, first), summarise_view(1, pair.view1, first)]
         summary.has_flow = pair.flow01 is not None
         summary.has_dense_flow = pair.flowdense01 is not None
     return summary

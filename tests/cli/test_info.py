@@ -159,3 +159,27 @@ def test_folder_with_no_views(tmp_path):
 def test_missing_path():
     result = _info("/no/such/folder")
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_info_says_which_views_have_their_normals_computed(tmp_path):
+    folder = _sequence(tmp_path / "seq")
+    (folder / "normal1.png").unlink()
+    result = runner.invoke(app, ["info", str(folder)], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    rows = {line.split("│")[1].strip(): line for line in result.output.splitlines() if line.count("│") > 3}
+    assert "from depth" in rows["1"] and "from depth" not in rows["0"] + rows["2"]
+    assert "no normal<k>.png for view(s) 1: their normals are computed from the depth" in result.output
+
+
+def test_info_reads_a_recording_in_other_depth_units(tmp_path):
+    from tests.evaluate.test_cli import as_recording
+
+    recording = as_recording(_sequence(tmp_path / "seq"), tmp_path / "rec", units_per_metre=5000)
+    depth_max = {}
+    for scale in ("1000", "5000"):
+        result = runner.invoke(app, ["info", str(recording), "--depth-scale", scale], env={"COLUMNS": "200"})
+        assert result.exit_code == 0, result.output
+        depth_max[scale] = float(result.output.split("depth ")[1].split(" .. ")[1].split()[0])
+    assert depth_max["1000"] == pytest.approx(5 * depth_max["5000"], rel=0.01)
+    result = runner.invoke(app, ["info", str(tmp_path / "seq"), "--depth-scale", "1000"])
+    assert result.exit_code == 2 and "applies to RGB-D recordings" in result.output
