@@ -35,7 +35,9 @@ def preview_image(views: Sequence[View], T_world_before: Mapping[int, np.ndarray
             _titled(_render(points, normals, view_palette(ids), R, centre, radius, panel),
                     f"{label}: {name}")
             for name, R in directions], axis=1))
-    return np.concatenate([*rows, _legend(sorted(T_world_after), rows[0].shape[1])], axis=0)
+    legend = _legend(sorted(T_world_before.keys() | T_world_after.keys()), set(T_world_after),
+                     rows[0].shape[1])
+    return np.concatenate([*rows, legend], axis=0)
 
 
 def _directions(T_world_from_ref: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -107,16 +109,22 @@ def _titled(image: np.ndarray, title: str) -> np.ndarray:
     return panel
 
 
-def _legend(view_ids: list[int], width: int) -> np.ndarray:
-    """A strip naming each view's colour."""
+def _legend(view_ids: list[int], aligned: set[int], width: int) -> np.ndarray:
+    """A strip naming each view's colour; a view left out of the "after" row is marked
+    "not aligned" (it is still in the "before" row). Views that do not fit are counted."""
     strip = np.full((_TITLE_HEIGHT, width, 3), 255, np.uint8)
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.45
     x = 6
-    for k, color in zip(view_ids, view_palette(np.array(view_ids)), strict=True):
-        if x > width - 60:
+    for i, (k, color) in enumerate(zip(view_ids, view_palette(np.array(view_ids)), strict=True)):
+        label = f"view {k}" + ("" if k in aligned else " not aligned")
+        label_width = cv2.getTextSize(label, font, scale, 1)[0][0]
+        if x + 16 + label_width > width - 60:
+            cv2.putText(strip, f"+{len(view_ids) - i} more", (x, 17), font, scale, (0, 0, 0), 1,
+                        cv2.LINE_AA)
             break
         rgb = tuple(int(c * 255) for c in color)
         cv2.rectangle(strip, (x, 6), (x + 12, 18), rgb, -1)
-        cv2.putText(strip, f"view {k}", (x + 16, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (0, 0, 0), 1, cv2.LINE_AA)
-        x += 72
+        text_color = (0, 0, 0) if k in aligned else (200, 0, 0)
+        cv2.putText(strip, label, (x + 16, 17), font, scale, text_color, 1, cv2.LINE_AA)
+        x += 16 + label_width + 14
     return strip

@@ -26,6 +26,7 @@ from scanalign.pipeline import (
     check_outputs,
     write_outputs,
 )
+from scanalign.preview import preview_image
 from scanalign.register import (
     GLOBAL_METHOD,
     IcpOptions,
@@ -392,6 +393,21 @@ class TestOutputs:
         image = cv2.imread(str(folder / "preview.png"))
         assert image.shape[0] > 600 and image.shape[1] >= 960
         assert image.std() > 20
+
+    def test_preview_marks_the_views_left_unaligned(self):
+        views = cached_turntable(3, 45)
+        T_gt = {k: invert(make_transform(v.R, v.t)) for k, v in enumerate(views)}
+        before = {k: T_gt[0] for k in T_gt}
+
+        def legend(after):
+            image = preview_image(views, before, after, panel=160)
+            return image[-24:]  # the legend strip, R, G, B
+
+        def marked(strip):  # the red of "not aligned"
+            return int(((strip[..., 0] > 150) & (strip[..., 1] < 60) & (strip[..., 2] < 60)).sum())
+
+        assert marked(legend(T_gt)) == 0
+        assert marked(legend({0: T_gt[0], 1: T_gt[1]})) > 20
 
     def test_mesh_output(self, tmp_path):
         views = cached_turntable(4, 90)
