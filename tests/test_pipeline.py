@@ -359,6 +359,21 @@ class TestOutputs:
         np.testing.assert_allclose(np.asarray(cloud.normals), result.cloud.normals, atol=1e-6)
         assert cloud.has_colors()
 
+    def test_ply_holds_single_precision_points_and_byte_colours(self, written):
+        folder, _, result = written
+        data = (folder / "cloud.ply").read_bytes()
+        header, body = data.split(b"end_header\n", 1)
+        properties = [line.split()[1:] for line in header.decode().splitlines()
+                      if line.startswith("property")]
+        assert properties == [["float", name] for name in ("x", "y", "z", "nx", "ny", "nz")] + \
+            [["uchar", name] for name in ("red", "green", "blue")]
+        record = np.dtype([("xyz", "<f4", 3), ("n", "<f4", 3), ("rgb", "u1", 3)])
+        vertices = np.frombuffer(body, record)
+        assert len(vertices) == len(result.cloud.points)
+        np.testing.assert_allclose(vertices["xyz"], result.cloud.points, rtol=0, atol=1e-6)
+        # Colours are voxel means of intensities: rounded to the nearest byte.
+        assert np.abs(vertices["rgb"] - 255.0 * result.cloud.colors).max() <= 0.5 + 1e-4
+
     def test_ply_readable_by_trimesh(self, written):
         folder, _, result = written
         loaded = trimesh.load(folder / "cloud.ply")
@@ -430,7 +445,7 @@ class TestOutputs:
                 f.write(b"ply\npartial")
             raise OSError("disk full")
 
-        monkeypatch.setattr(o3d.io, "write_point_cloud", broken)
+        monkeypatch.setattr(o3d.t.io, "write_point_cloud", broken)
         with pytest.raises(OSError, match="disk full"):
             write_outputs(aligned8[0], turntable8, AlignOutputs(cloud=tmp_path / "cloud.ply"))
         assert list(tmp_path.iterdir()) == []

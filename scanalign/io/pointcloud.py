@@ -34,9 +34,18 @@ the same."""
 
 
 def write_point_cloud(path: Path, cloud: o3d.geometry.PointCloud) -> None:
-    """A binary little-endian PLY with positions, normals and colours if present."""
+    """A binary little-endian PLY with float positions and normals (if present) and
+    8-bit colours (if present). Single precision keeps a point to 1e-7 of its distance
+    from the origin (0.1 um at 1 m) in half the size of doubles."""
+    points = o3d.t.geometry.PointCloud()
+    points.point.positions = o3d.core.Tensor(np.asarray(cloud.points, np.float32))
+    if cloud.has_normals():
+        points.point.normals = o3d.core.Tensor(np.asarray(cloud.normals, np.float32))
+    if cloud.has_colors():
+        points.point.colors = o3d.core.Tensor(
+            np.clip(np.rint(np.asarray(cloud.colors) * 255), 0, 255).astype(np.uint8))
     with atomic_path(Path(path)) as tmp:
-        if not o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False, compressed=False):
+        if not o3d.t.io.write_point_cloud(str(tmp), points, write_ascii=False, compressed=False):
             raise OSError(f"{path}: Open3D could not write the point cloud")
 
 
