@@ -10,7 +10,7 @@ through a callback `progress(stage, done, total, status)`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -601,9 +601,11 @@ def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
     check_output_paths(outputs.paths(), inputs)
 
 
-def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutputs) -> None:
+def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutputs,
+                  provenance: Mapping[str, object] | None = None) -> None:
     """Write the cloud and whatever else `outputs` names, each file atomically; the
-    preview is rendered before anything is written."""
+    preview is rendered before anything is written. provenance: what made the result,
+    recorded in the poses report."""
     if outputs.mesh is not None and result.mesh is None:
         raise ValueError("a mesh output needs AlignOptions.mesh")
     preview = render_preview(result, views) if outputs.preview is not None else None
@@ -612,7 +614,7 @@ def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutp
         write_mesh(outputs.mesh, result.mesh)
     if outputs.poses is not None:
         write_poses(outputs.poses, result.n_views, result.T_world_from_view, result.pairs,
-                    result.world)
+                    result.world, provenance)
     if outputs.pose_graph is not None:
         write_pose_graph(outputs.pose_graph, result.pose_graph)
     if preview is not None:

@@ -53,7 +53,8 @@ def align_command(
              "3step, FPFH + RANSAC and refined (procrustes re-estimated on reprojected "
              "views); none = classical FPFH + RANSAC only.")] = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
-                                                 "default: the shipped weights_train/.")] = None,
+                                                 "default: $SCANALIGN_WEIGHTS, else the "
+                                                 "shipped weights_train/.")] = None,
     loop: Annotated[bool | None, typer.Option(
         "--loop/--no-loop",
         help="Close the loop last -> first (default: when the views go round); --no-loop "
@@ -80,8 +81,11 @@ def align_command(
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
+    from scanalign import __version__
     from scanalign.fuse import FuseOptions, MeshOptions
     from scanalign.io.outputs import check_suffixes, input_files
+    from scanalign.io.rgbd import is_rgbd_recording
+    from scanalign.net.weights import weights_sha256
     from scanalign.pipeline import (
         AlignOptions,
         AlignOutputs,
@@ -104,7 +108,7 @@ def align_command(
     started = time.monotonic()
     views, depth_files = _load(scans, depth_scale)
     check_views(views, AlignOptions.min_valid_pixels, scans, depth_files)
-    estimator = _estimator(weights, POSE_HYPOTHESES[pose])
+    estimator, weights_used = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
                            skip_edges=skip_edges, strict=strict,
@@ -112,7 +116,13 @@ def align_command(
                            joint=JointOptions() if joint else None)
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
-    write_outputs(result, views, outputs)
+    provenance = {"scanalign": __version__, "input": str(scans),
+                  "view_files": [str(f.relative_to(scans)) for f in depth_files],
+                  "pose": pose.value, "weights": str(weights_used) if weights_used else None,
+                  "weights_sha256": weights_sha256(weights_used) if weights_used else None,
+                  "loop": loop, "skip_edges": skip_edges, "turntable": turntable, "joint": joint,
+                  "voxel": voxel, "depth_scale": depth_scale if is_rgbd_recording(scans) else None}
+    write_outputs(result, views, outputs, provenance)
     _summary(result, time.monotonic() - started, outputs)
 
 
@@ -127,10 +137,10 @@ def _load(scans: Path, depth_scale: float):
 
 
 def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
-    """The network's hypotheses per pair (methods None: its default ones), or none
-    (methods empty: the classical pipeline)."""
+    """(the network's hypotheses per pair (methods None: its default ones), its weights
+    file), or (no hypotheses, None) for methods empty: the classical pipeline."""
     if methods == ():
-        return lambda view0, view1: []
+        return (lambda view0, view1: []), None
     from scanalign.register.network import (
         DEFAULT_HYPOTHESES,
         NetworkHypotheses,
@@ -141,7 +151,7 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
     path = weights if weights is not None else default_weights()
     if weights is None and not path.is_file():
         raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
-    return NetworkHypotheses(NetworkPoseEstimator(path), methods or DEFAULT_HYPOTHESES)
+    return NetworkHypotheses(NetworkPoseEstimator(path), methods or DEFAULT_HYPOTHESES), path
 
 
 def _joint_summary(joint) -> str:

@@ -3,7 +3,8 @@ Open3D pose graph (JSON). Every file is written to a temporary name in its folde
 renamed, so a failed write leaves nothing behind.
 
 Poses JSON: {"convention": ..., "world": ..., "views": [{"view": k,
-"T_world_from_view": 4x4 rows or null}], "pairs": [one object per pair report]}, where
+"T_world_from_view": 4x4 rows or null}], "pairs": [one object per pair report],
+"provenance": {what made it: version, input, options, weights and their sha256}}, where
 T_world_from_view maps view-k camera points to world points (X_world = T X_cam_k).
 Both JSON outputs keep 10 significant digits of each matrix's largest entry (and of each
 number): the same input writes the same bytes.
@@ -65,12 +66,15 @@ def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGrap
 
 
 def write_poses(path: Path, n_views: int, T_world_from_view: Mapping[int, np.ndarray],
-                pairs: Sequence[PairReport], world: str) -> None:
-    """The poses report; views without a pose (not aligned) get null."""
+                pairs: Sequence[PairReport], world: str,
+                provenance: Mapping[str, object] | None = None) -> None:
+    """The poses report; views without a pose (not aligned) get null; provenance: what
+    made it (written as given, empty when None)."""
     views = [{"view": k, "T_world_from_view": _jsonable(T_world_from_view.get(k))}
              for k in range(n_views)]
     write_json(Path(path), {"convention": CONVENTION, "world": world, "views": views,
-                            "pairs": [_jsonable(pair) for pair in pairs]})
+                            "pairs": [_jsonable(pair) for pair in pairs],
+                            "provenance": dict(provenance or {})})
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scanalign.errors import InputError
+from scanalign.io.dataset import is_dataset
 from scanalign.io.views import list_view_ids, read_view
 from scanalign.scan import View
 
@@ -30,6 +31,9 @@ def read_sequence(folder: Path) -> Sequence:
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder")
     ids = list_view_ids(folder)
+    if not ids and is_dataset(folder):
+        raise InputError(f"{folder}: is a pair dataset (train/, test/); align takes a sequence "
+                         "of views, eval --gt measures a dataset")
     if not ids:
         raise InputError(f"{folder}: holds no views (expected image<k>.png, depth<k>.png, ...)")
     views = [read_view(folder, k) for k in ids]

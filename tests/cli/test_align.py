@@ -57,6 +57,21 @@ def test_classical_align_writes_cloud_poses_and_preview(sequence, tmp_path):
         assert rotation_error_deg(T_world_from_view[:3, :3], T_gt[:3, :3]) < 1.0
     assert (tmp_path / "preview.png").stat().st_size > 10_000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.ply", "poses.json", "preview.png"]
+    made_by = poses["provenance"]
+    assert made_by["pose"] == "none" and made_by["weights"] is None
+    assert made_by["view_files"] == [f"depth{k}.png" for k in range(8)]
+
+
+def test_the_poses_report_names_the_weights_it_used(sequence, tmp_path, tiny_weights):
+    from scanalign.net.weights import weights_sha256
+
+    result = _align(sequence, "-o", tmp_path / "c.ply", "--weights", tiny_weights, "--poses",
+                    tmp_path / "poses.json", "--no-joint")
+    assert result.exit_code == 0, result.output
+    made_by = json.loads((tmp_path / "poses.json").read_text())["provenance"]
+    assert made_by["weights"] == str(tiny_weights)
+    assert made_by["weights_sha256"] == weights_sha256(tiny_weights)
+    assert (made_by["pose"], made_by["joint"], made_by["input"]) == ("best", False, str(sequence))
 
 
 def test_network_weights_are_used_when_given(sequence, tmp_path, tiny_weights):
@@ -91,6 +106,12 @@ def test_joint_refinement_can_be_turned_off(sequence, tmp_path):
 def _expect_refusal(result, message, tmp_path):
     assert result.exit_code == 2, result.output
     assert message in result.output and "Traceback" not in result.output
+
+
+def test_a_pair_dataset_is_named_as_one(tmp_path):
+    (tmp_path / "data" / "train").mkdir(parents=True)
+    _expect_refusal(_align(tmp_path / "data", "-o", tmp_path / "c.ply", "--pose", "none"),
+                    "is a pair dataset (train/, test/); align takes a sequence", tmp_path)
 
 
 def test_fewer_than_two_views(tmp_path):
