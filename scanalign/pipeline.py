@@ -41,10 +41,10 @@ from scanalign.register import (
     RegisterOptions,
     ScanCloud,
     identity_hypothesis,
-    object_size,
     reconsider,
     refine_jointly,
     register_pair,
+    sequence_size,
 )
 from scanalign.scan import View
 from scanalign.turntable import (
@@ -265,7 +265,7 @@ def check_views(views: Sequence[View], min_valid_pixels: int, source: Path | Non
 def _prepare(views: Sequence[View], options: AlignOptions, progress: Progress) -> list[ScanCloud]:
     """Check the views, then one ScanCloud each, sharing the median per-view object size."""
     check_views(views, options.min_valid_pixels)
-    size = float(np.median([object_size(v.points()) for v in views]))
+    size = sequence_size(views)
     clouds = []
     progress("prepare", 0, len(views), "")
     for k, view in enumerate(views):

@@ -45,6 +45,9 @@ def eval_command(
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
+    poses: Annotated[Path | None, typer.Option(
+        help="Score this poses report (align --poses) of the sequence instead of aligning it "
+             "again.")] = None,
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
@@ -57,11 +60,11 @@ def eval_command(
     depth_scale = check_depth_scale(path, depth_scale)
     use_threads(threads)
     check_suffixes({"JSON": (json_path, ".json"), "markdown": (markdown, ".md"), "plot": (plot, ".png")})
-    check_output_paths([json_path, markdown, plot], input_files(path))
+    check_output_paths([json_path, markdown, plot], input_files(path) + ([poses] if poses else []))
     names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None
     with make_progress() as progress:
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
-                                   ProgressCallback(progress), depth_scale)
+                                   ProgressCallback(progress), depth_scale, poses)
     for table in tables(evaluation):
         print_table(table.title, table.columns, table.rows, table.note)
     for warning in evaluation.warnings:

@@ -117,12 +117,13 @@ def _step_table(evaluation: PairEvaluation, light: str) -> Table:
 def sequence_tables(evaluation: SequenceEvaluation) -> list[Table]:
     """The figures of one sequence, then its registered pairs."""
     e = evaluation
+    chained = e.trajectory_chained
     rows = [("views aligned", f"{len(e.aligned_views)}/{e.n_views}"),
             ("loop closed", "yes" if e.loop_closed else "no"),
             ("ATE rotation RMSE (deg)", fmt(e.trajectory.rotation_rmse_deg, 3)),
             ("ATE translation RMSE (% size)", fmt(e.trajectory.translation_rmse_pct, 3)),
-            ("chained ATE rotation RMSE (deg)", fmt(e.trajectory_chained.rotation_rmse_deg, 3)),
-            ("chained ATE translation RMSE (% size)", fmt(e.trajectory_chained.translation_rmse_pct, 3))]
+            ("chained ATE rotation RMSE (deg)", fmt(chained and chained.rotation_rmse_deg, 3)),
+            ("chained ATE translation RMSE (% size)", fmt(chained and chained.translation_rmse_pct, 3))]
     for label, drift in (("chained", e.drift.before), ("final", e.drift.after)):
         rows += [(f"loop drift {label}, RRE (deg)", fmt(drift and drift.rre_deg, 3)),
                  (f"loop drift {label}, AE (% size)", fmt(drift and drift.ae_pct, 3))]

@@ -18,7 +18,7 @@ from scanalign.evaluate.report import (
     write_markdown,
     write_report_json,
 )
-from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
+from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_poses, evaluate_sequence
 from scanalign.io.dataset import is_dataset
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE
 
@@ -29,13 +29,22 @@ Progress = Callable[[str, int, int, str], None]
 def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None = None,
                   weights: Path | None = None, limit: int | None = None, seed: int = 0,
                   progress: Progress | None = None,
-                  depth_scale: float = DEFAULT_DEPTH_SCALE) -> Evaluation:
+                  depth_scale: float = DEFAULT_DEPTH_SCALE,
+                  poses: Path | None = None) -> Evaluation:
     """A dataset folder (its `split`) or one pair scene -> PairEvaluation; a sequence
     folder or an RGB-D recording -> SequenceEvaluation (`methods` and `limit` apply to
-    pairs only, `depth_scale` to recordings)."""
+    pairs only, `depth_scale` to recordings), of `align` run on it, or of the poses
+    report `poses` when given (sequences only)."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: does not exist")
+    if poses is not None:
+        if (path.is_dir() and is_dataset(path)) or (path / "flow0.png").is_file():
+            raise InputError(f"{path}: --poses scores a sequence's poses report, and this is pairs")
+        if weights is not None or methods or limit is not None:
+            raise InputError(f"{poses}: a poses report is scored as it is; --weights, --methods "
+                             "and --limit do not apply")
+        return evaluate_poses(path, poses, seed, depth_scale)
     if path.is_dir() and is_dataset(path):
         return evaluate_pairs(path, split, methods, weights, limit, seed, progress)
     if (path / "flow0.png").is_file():

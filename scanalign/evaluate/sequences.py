@@ -28,13 +28,14 @@ from scanalign.evaluate.sequence_metrics import (
     surface_errors,
     trajectory_errors,
 )
+from scanalign.fuse import FuseOptions, fuse_views
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
-from scanalign.io.pointcloud import read_mesh
+from scanalign.io.pointcloud import read_mesh, read_pose_report
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.io.sequence import Sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
 from scanalign.preprocess import unit_cube_normalisation
-from scanalign.register import GlobalOptions, RegisterOptions, object_size
+from scanalign.register import GlobalOptions, RegisterOptions, sequence_size
 from scanalign.register.network import NetworkHypotheses
 from scanalign.scan import View
 
@@ -74,9 +75,10 @@ class SequenceEvaluation:
     """`align` on one sequence against its ground truth.
 
     estimator: what gave the pose hypotheses; trajectory: ATE of the final poses,
-    trajectory_chained: of the chained odometry; surface: the fused cloud against
+    trajectory_chained: of the chained odometry (None: not known, for a poses report);
+    surface: the fused cloud against
     object.ply (None without it); object_size and every length in scene units;
-    seconds: the time `align` took.
+    seconds: the time `align` took (NaN: not measured, for a poses report).
     """
 
     folder: str
@@ -88,7 +90,7 @@ class SequenceEvaluation:
     object_size: float
     pairs: tuple[SequencePair, ...]
     trajectory: TrajectoryErrors
-    trajectory_chained: TrajectoryErrors
+    trajectory_chained: TrajectoryErrors | None
     drift: LoopDrift
     surface: SurfaceErrors | None
     seconds: float
@@ -167,7 +169,7 @@ def failed_alignment(sequence: Sequence, estimator: str, seconds: float,
     return SequenceEvaluation(
         folder=str(sequence.folder), n_views=len(sequence.views), aligned_views=(),
         estimator=estimator, world="none", loop_closed=False,
-        object_size=object_size(sequence.views[0].points()), pairs=(),
+        object_size=sequence_size(sequence.views), pairs=(),
         trajectory=nothing, trajectory_chained=nothing, drift=LoopDrift(None, None), surface=None,
         seconds=seconds, warnings=warnings)
 
@@ -177,29 +179,75 @@ def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, s
                       mesh: tuple[np.ndarray, np.ndarray] | None = None) -> SequenceEvaluation:
     """Compare an AlignResult of `sequence` (views indexed 0..N-1) with its ground truth;
     mesh: (vertices, faces) of its object.ply, read here when not given."""
-    views, size = sequence.views, result.object_size
+    pairs = tuple((p.source, p.target, p.kind, p.method, p.registered, p.pruned,
+                   p.T_target_from_source) for p in result.pairs)
+    return _measure(sequence, result.T_world_from_view, result.T_world_chained, pairs,
+                    result.cloud.points, result.object_size, result.world, result.loop_closed,
+                    estimator, result.times.total, seed, warnings, mesh)
+
+
+def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
+                   depth_scale: float = DEFAULT_DEPTH_SCALE) -> SequenceEvaluation:
+    """The poses report at `poses_path` (`align --poses`, or another tool's poses in its
+    format) against the ground truth of the sequence in `folder`, without aligning
+    again: the figures of `evaluate_sequence` but the chained odometry's and the time,
+    which a report does not hold; the mesh figures on the views fused at its poses (the
+    default fusion of `align`).
+
+    Raises InputError for an unreadable report, one of another number of views, and what
+    evaluate_sequence refuses.
+    """
+    sequence = read_scans(Path(folder), depth_scale)
+    check_sequence_ground_truth(sequence)
+    mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
+    report = read_pose_report(poses_path)
+    n = len(sequence.views)
+    views_named = [*report.T_world_from_view, *(p[end] for p in report.pairs for end in ("source", "target"))]
+    if report.n_views != n or any(not 0 <= k < n for k in views_named):
+        raise InputError(f"{poses_path}: a report of {report.n_views} views, and {folder} holds {n}")
+    if not report.T_world_from_view:
+        raise InputError(f"{poses_path}: aligns no view")
+    aligned = sorted(report.T_world_from_view)
+    cloud = fuse_views([sequence.views[k] for k in aligned], [report.T_world_from_view[k] for k in aligned],
+                       FuseOptions(), aligned)
+    pairs = tuple((p["source"], p["target"], p["kind"], p["method"], p["registered"], p["pruned"],
+                   p["T_target_from_source"]) for p in report.pairs)
+    loop_closed = any(kind == "loop" and registered and not pruned
+                      and {s, t} <= report.T_world_from_view.keys()
+                      for s, t, kind, _, registered, pruned, _ in pairs)
+    return _measure(sequence, report.T_world_from_view, None, pairs, cloud.points,
+                    sequence_size(sequence.views), report.world, loop_closed,
+                    f"poses file ({poses_path})", math.nan, seed, (), mesh)
+
+
+def _measure(sequence: Sequence, T_world_from_view: dict[int, np.ndarray],
+             T_world_chained: dict[int, np.ndarray] | None, pairs: tuple[tuple, ...],
+             cloud_points: np.ndarray, size: float, world: str, loop_closed: bool,
+             estimator: str, seconds: float, seed: int, warnings: tuple[str, ...],
+             mesh: tuple[np.ndarray, np.ndarray] | None) -> SequenceEvaluation:
+    """The SequenceEvaluation of world poses (and the chained ones, None when unknown),
+    pairs (source, target, kind, method, registered, pruned, T_target_from_source (4, 4))
+    and the fused cloud's (N, 3) points, against the sequence's ground truth."""
+    views = sequence.views
     T_gt = gt_world_poses(views)
-    pairs = tuple(SequencePair(p.source, p.target, p.kind, p.method, p.registered, p.pruned,
-                               _relative_errors(views, p.source, p.target,
-                                                p.T_target_from_source, size))
-                  for p in result.pairs)
-    drift = LoopDrift(_drift(views, result.T_world_chained, size),
-                      _drift(views, result.T_world_from_view, size))
+    measured = tuple(SequencePair(s, t, kind, method, registered, pruned,
+                                  _relative_errors(views, s, t, T, size))
+                     for s, t, kind, method, registered, pruned, T in pairs)
+    drift = LoopDrift(_drift(views, T_world_chained, size) if T_world_chained is not None else None,
+                      _drift(views, T_world_from_view, size))
     surface = None
     if mesh is None and sequence.mesh_path is not None:
         mesh = read_mesh(sequence.mesh_path)
     if mesh is not None:
-        A = align_worlds(result.T_world_from_view, T_gt)
+        A = align_worlds(T_world_from_view, T_gt)
         vertices, faces = mesh
-        surface = surface_errors(apply(A, result.cloud.points.astype(np.float64)), vertices, faces,
-                                 size, seed)
+        surface = surface_errors(apply(A, cloud_points.astype(np.float64)), vertices, faces, size, seed)
+    chained = trajectory_errors(T_world_chained, T_gt, size) if T_world_chained is not None else None
     return SequenceEvaluation(
-        folder=str(sequence.folder), n_views=len(views), aligned_views=result.aligned_views,
-        estimator=estimator, world=result.world, loop_closed=result.loop_closed,
-        object_size=size, pairs=pairs,
-        trajectory=trajectory_errors(result.T_world_from_view, T_gt, size),
-        trajectory_chained=trajectory_errors(result.T_world_chained, T_gt, size),
-        drift=drift, surface=surface, seconds=result.times.total, warnings=tuple(warnings))
+        folder=str(sequence.folder), n_views=len(views), aligned_views=tuple(sorted(T_world_from_view)),
+        estimator=estimator, world=world, loop_closed=loop_closed, object_size=size, pairs=measured,
+        trajectory=trajectory_errors(T_world_from_view, T_gt, size), trajectory_chained=chained,
+        drift=drift, surface=surface, seconds=seconds, warnings=tuple(warnings))
 
 
 def _relative_errors(views: list[View], source: int, target: int, T_target_from_source: np.ndarray,

@@ -77,15 +77,45 @@ def write_poses(path: Path, n_views: int, T_world_from_view: Mapping[int, np.nda
                             "provenance": dict(provenance or {})})
 
 
-def read_poses(path: Path) -> dict[int, np.ndarray]:
-    """The T_world_from_view (4, 4) of every aligned view of a poses report."""
+@dataclasses.dataclass(frozen=True)
+class PoseReport:
+    """A poses report read back: T_world_from_view (4, 4) of every aligned view, the
+    number of views it covers, its world, and its pairs (source, target, kind, method,
+    registered, pruned, T_target_from_source (4, 4))."""
+
+    T_world_from_view: dict[int, np.ndarray]
+    n_views: int
+    world: str
+    pairs: tuple[dict, ...]
+
+
+def read_pose_report(path: Path) -> PoseReport:
+    """The poses report at `path`, or InputError naming it and what is wrong."""
     path = Path(path)
     try:
         report = json.loads(path.read_text())
-        return {entry["view"]: np.array(entry["T_world_from_view"], dtype=np.float64)
-                for entry in report["views"] if entry["T_world_from_view"] is not None}
-    except (OSError, ValueError, KeyError, TypeError) as err:
+        poses = {int(entry["view"]): _matrix(entry["T_world_from_view"])
+                 for entry in report["views"] if entry["T_world_from_view"] is not None}
+        pairs = tuple({"source": int(p["source"]), "target": int(p["target"]), "kind": str(p["kind"]),
+                       "method": str(p["method"]), "registered": bool(p["registered"]),
+                       "pruned": bool(p["pruned"]),
+                       "T_target_from_source": _matrix(p["T_target_from_source"])}
+                      for p in report.get("pairs", []))
+        return PoseReport(poses, len(report["views"]), str(report.get("world", "unknown")), pairs)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
         raise InputError(f"{path}: not a readable poses report ({err})") from None
+
+
+def read_poses(path: Path) -> dict[int, np.ndarray]:
+    """The T_world_from_view (4, 4) of every aligned view of a poses report."""
+    return read_pose_report(path).T_world_from_view
+
+
+def _matrix(rows) -> np.ndarray:
+    T = np.array(rows, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"a pose is not a finite 4x4 matrix: {rows!r:.60}")
+    return T
 
 
 def rounded(values) -> np.ndarray:

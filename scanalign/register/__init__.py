@@ -2,7 +2,7 @@
 verdict of each pair, and the joint refinement of all aligned views. The only package
 that knows Open3D registration."""
 
-from scanalign.register.cloud import ScanCloud, object_size
+from scanalign.register.cloud import ScanCloud, object_size, sequence_size
 from scanalign.register.global_registration import fpfh_ransac
 from scanalign.register.icp import IcpResult, refine_icp
 from scanalign.register.joint import JointResult, refine_jointly
@@ -28,6 +28,6 @@ from scanalign.register.verdict import Verdict, judge, visibility_violation
 __all__ = [
     "GLOBAL_METHOD", "Candidate", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
     "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud", "Verdict",
-    "VerdictOptions", "fpfh_ransac", "identity_hypothesis", "judge", "object_size",
+    "VerdictOptions", "fpfh_ransac", "identity_hypothesis", "judge", "object_size", "sequence_size",
     "reconsider", "refine_icp", "refine_jointly", "register_pair", "visibility_violation",
 ]

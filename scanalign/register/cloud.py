@@ -19,6 +19,13 @@ def object_size(points: np.ndarray) -> float:
     return float(np.linalg.norm(hi - lo))
 
 
+def sequence_size(views) -> float:
+    """The object size a sequence is registered and measured in: the median over its
+    views of `object_size` of their points (a view that sees the object end-on would
+    make a single view's too small)."""
+    return float(np.median([object_size(v.points()) for v in views]))
+
+
 def grid_spacing(vertices: np.ndarray, mask: np.ndarray) -> float:
     """Median distance between valid neighbouring pixels (rows and columns) of a vertex map.
 

@@ -194,3 +194,23 @@ def test_limit_is_refused_for_a_sequence(turntable):
     assert result.exit_code == 2 and "--limit applies to pair datasets" in result.output
     # Refused inside the progress display, which never showed: one line, no blank one.
     assert len(result.output.splitlines()) == 1, result.output
+
+
+def test_a_poses_report_from_align_is_scored_without_aligning_again(turntable, tiny_weights, tmp_path,
+                                                                    pair_dataset):
+    aligned = runner.invoke(app, ["align", str(turntable), "-o", str(tmp_path / "c.ply"), "--weights",
+                                  str(tiny_weights), "--poses", str(tmp_path / "poses.json")])
+    assert aligned.exit_code == 0, aligned.output
+    result = run(turntable, "--gt", "--poses", tmp_path / "poses.json", "--json", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "s.json").read_text())["evaluation"]
+    assert report["estimator"] == f"poses file ({tmp_path / 'poses.json'})"
+    assert report["trajectory"]["rotation_rmse_deg"] < 2.0 and report["seconds"] is None
+    for args, message in (((turntable, "--gt", "--poses", tmp_path / "poses.json", "--weights", tiny_weights),
+                           "--weights, --methods and --limit do not apply"),
+                          ((pair_dataset, "--gt", "--poses", tmp_path / "poses.json"),
+                           "--poses scores a sequence's poses report"),
+                          ((turntable, "--gt", "--poses", tmp_path / "none.json"),
+                           "none.json: not a readable poses report")):
+        result = run(*args)
+        assert result.exit_code == 2 and message in result.output, result.output

@@ -1,15 +1,23 @@
 """evaluate_sequence on a tiny rendered turntable: align's result against the truth."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
 from scanalign.errors import InputError
-from scanalign.evaluate.sequences import evaluate_sequence, gt_world_poses, measure_alignment
+from scanalign.evaluate.sequences import (
+    evaluate_poses,
+    evaluate_sequence,
+    gt_world_poses,
+    measure_alignment,
+)
 from scanalign.geometry.transforms import axis_angle_to_matrix, invert, make_transform
+from scanalign.io.pointcloud import write_poses
 from scanalign.io.sequence import read_sequence
 from scanalign.pipeline import align_sequence
+from scanalign.register.network import NetworkHypotheses, NetworkPoseEstimator
 from tests.conftest import sphere_view
 from tests.evaluate.conftest import copy_without_pose
 
@@ -86,3 +94,43 @@ def test_the_classical_pipeline_runs_without_scanalign_stages_unless_asked(turnt
     assert seen[0] == (None, None)
     assert None not in seen[1]
     assert plain.estimator != ablation.estimator
+
+
+def _align_report(turntable, tiny_weights, out):
+    """What `align --poses` writes for the turntable, with the tiny network."""
+    views = read_sequence(turntable).views
+    result = align_sequence(views, pose_estimator=NetworkHypotheses(NetworkPoseEstimator(tiny_weights)))
+    write_poses(out, result.n_views, result.T_world_from_view, result.pairs, result.world)
+    return result
+
+
+def test_a_poses_report_scores_as_the_alignment_that_wrote_it(turntable, tiny_weights, tmp_path):
+    result = _align_report(turntable, tiny_weights, tmp_path / "poses.json")
+    direct = measure_alignment(read_sequence(turntable), result, "network", seed=0)
+    scored = evaluate_poses(turntable, tmp_path / "poses.json")
+    assert scored.aligned_views == direct.aligned_views and scored.loop_closed == direct.loop_closed
+    assert scored.trajectory.rotation_rmse_deg == pytest.approx(direct.trajectory.rotation_rmse_deg, abs=1e-6)
+    assert scored.surface.median_pct == pytest.approx(direct.surface.median_pct, rel=1e-3)
+    assert [p.errors.rre_deg for p in scored.pairs] == pytest.approx([p.errors.rre_deg for p in direct.pairs])
+    assert scored.trajectory_chained is None and scored.drift.before is None
+    # One view turned by 5 degrees: the report's figures say so.
+    report = json.loads((tmp_path / "poses.json").read_text())
+    T = np.array(report["views"][2]["T_world_from_view"])
+    report["views"][2]["T_world_from_view"] = (T @ make_transform(
+        axis_angle_to_matrix(np.array([0.0, 1.0, 0.0]), np.radians(5.0)), np.zeros(3))).tolist()
+    (tmp_path / "turned.json").write_text(json.dumps(report))
+    turned = evaluate_poses(turntable, tmp_path / "turned.json")
+    assert turned.trajectory.rotation_rmse_deg > 1.0 > direct.trajectory.rotation_rmse_deg
+    assert turned.surface.median_pct > direct.surface.median_pct
+
+
+def test_a_poses_report_of_another_sequence_is_refused(turntable, tiny_weights, tmp_path):
+    _align_report(turntable, tiny_weights, tmp_path / "poses.json")
+    report = json.loads((tmp_path / "poses.json").read_text())
+    report["views"] = report["views"][:3]
+    (tmp_path / "short.json").write_text(json.dumps(report))
+    with pytest.raises(InputError, match="short.json: a report of 3 views, and .* holds 4"):
+        evaluate_poses(turntable, tmp_path / "short.json")
+    (tmp_path / "broken.json").write_text('{"views": [{"view": 0, "T_world_from_view": [[1, 0]]}]}')
+    with pytest.raises(InputError, match="broken.json: not a readable poses report"):
+        evaluate_poses(turntable, tmp_path / "broken.json")
