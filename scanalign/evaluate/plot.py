@@ -15,6 +15,9 @@ from scanalign.evaluate.metrics import recall_curve
 from scanalign.io.atomic import atomic_path
 
 THRESHOLDS_DEG = np.linspace(0.0, 30.0, 241)
+FINE_THRESHOLDS_DEG = np.geomspace(0.003, 30.0, 241)
+"""Log-spaced, for errors far below a degree (the pairs of an aligned sequence), which on
+THRESHOLDS_DEG all rise at the first step."""
 
 
 def plot_recall(panels: Mapping[str, Mapping[str, np.ndarray]], path: Path,
@@ -32,6 +35,8 @@ def plot_recall(panels: Mapping[str, Mapping[str, np.ndarray]], path: Path,
         axes.set(title=f"{title} (n={max((len(r) for r in curves.values()), default=0)})",
                  xlabel="rotation threshold (deg)", ylabel="recall (% of pairs)",
                  xlim=(thresholds_deg[0], thresholds_deg[-1]), ylim=(0, 100))
+        if thresholds_deg[0] > 0 and thresholds_deg[-1] / thresholds_deg[0] > 100:
+            axes.set_xscale("log")
         axes.grid(alpha=0.3)
     # scanalign's methods solid, the peers dashed; one legend beside the panels
     figure.legend(*figure.axes[0].get_legend_handles_labels(), loc="outside right upper",

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from scanalign.errors import InputError
 from scanalign.evaluate.pairs import PairEvaluation, evaluate_pairs, evaluate_scenes, rotation_errors
-from scanalign.evaluate.plot import plot_recall
+from scanalign.evaluate.plot import FINE_THRESHOLDS_DEG, THRESHOLDS_DEG, plot_recall
 from scanalign.evaluate.report import (
     Table,
     pair_tables,
@@ -72,7 +72,9 @@ def write_outputs(evaluation: Evaluation, seed: int, json_path: Path | None = No
     if markdown_path is not None:
         write_markdown(markdown_path, tables(evaluation))
     if plot_path is not None:
-        plot_recall(recall_panels(evaluation), plot_path)
+        sequence = isinstance(evaluation, SequenceEvaluation)
+        plot_recall(recall_panels(evaluation), plot_path,
+                    FINE_THRESHOLDS_DEG if sequence else THRESHOLDS_DEG)
 
 
 def recall_panels(evaluation: Evaluation) -> dict:
