@@ -10,7 +10,7 @@ through a callback `progress(stage, done, total, status)`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -203,7 +203,8 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     graph = _optimise(views, pairs, clouds[0].size, options, progress)
     reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
                     for key, result in pairs)
-    warnings = _check_aligned(len(views), reports, graph, options) + _order_warnings(reports, step)
+    warnings = (_check_aligned(len(views), reports, graph, options)
+                + _order_warnings(reports, step, options.turntable))
     if options.loop and len(views) < 3:
         warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
                      "the pair already registered",)
@@ -220,11 +221,19 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
         n_views=len(views), T_world_from_view=poses,
         T_world_chained=graph.T_world_chained, pairs=reports, cloud=cloud, mesh=mesh,
         pose_graph=graph.pose_graph, pose_graph_views=graph.views,
-        loop_closed=any(r.kind == "loop" and r.registered and not r.pruned
-                        and {r.source, r.target} <= poses.keys() for r in reports),
+        loop_closed=loop_is_closed(reports, poses.keys()),
         loop_correction_deg=_correction(graph), joint=joint, turntable_step=step, rechecked=rechecked,
         object_size=clouds[0].size,
         world=_world_name(views, graph.root, options), times=times, warnings=warnings)
+
+
+def loop_is_closed(pairs: Iterable, aligned_views: Iterable[int]) -> bool:
+    """Whether a loop edge (pairs with kind, registered, pruned, source, target: a
+    PairReport or a pair read back from a poses report) was registered and kept by the
+    pose graph between two of the aligned views."""
+    aligned = set(aligned_views)
+    return any(p.kind == "loop" and p.registered and not p.pruned and {p.source, p.target} <= aligned
+               for p in pairs)
 
 
 # A registered pair: ((source, target, kind), result).
@@ -412,7 +421,9 @@ def _wants_loop(pairs: list[_Pair], step: CommonStep | None, n_views: int,
         return False
     if options.loop is not None:
         return options.loop
-    if step is not None and options.turntable is not None and is_full_turn(step, n_views, options.turntable):
+    turntable = options.turntable
+    if (step is not None and turntable is not None and turns_once(step.T, n_views, turntable)
+            and is_full_turn(step, n_views, turntable)):
         return True
     return closes_loop([result.T_1_from_0 if result.ok else None for _, result in pairs])
 
@@ -479,10 +490,12 @@ def _write_back(graph: GraphResult, T_world_from_view: dict[int, np.ndarray]) ->
             graph.pose_graph.nodes[i].pose = T_world_from_view[view]
 
 
-def _order_warnings(reports: Sequence[PairReport], step: CommonStep | None) -> tuple[str, ...]:
+def _order_warnings(reports: Sequence[PairReport], step: CommonStep | None,
+                    options: TurntableOptions | None) -> tuple[str, ...]:
     """The kept odometry pairs that do not turn by about one common step: backwards,
-    or by several steps, as views out of turntable order or a missing view make them."""
-    if step is None:
+    or by several steps, as views out of turntable order or a missing view make them
+    (none for a step without a clear axis)."""
+    if step is None or options is None or not step.has_axis(options):
         return ()
     warnings = []
     for r in reports:
@@ -595,6 +608,40 @@ class AlignOutputs:
                                   self.preview) if p is not None]
 
 
+@dataclass(frozen=True)
+class Provenance:
+    """What made an alignment, recorded in its poses report: the scanalign version, the
+    input, each view's depth file (view k of a recording is its k-th frame), the network
+    poses that started ICP (`align --pose`), the weights file and its sha256 (None for
+    the classical pipeline), and the options that change the result."""
+
+    scanalign: str
+    input: str
+    view_files: tuple[str, ...]
+    pose: str
+    weights: str | None
+    weights_sha256: str | None
+    loop: bool | None
+    skip_edges: bool
+    turntable: bool
+    joint: bool
+    voxel: float | None
+    depth_scale: float | None
+
+    @classmethod
+    def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
+           options: AlignOptions, depth_scale: float | None) -> Provenance:
+        """depth_scale: a recording's (None for a sequence folder)."""
+        from scanalign import __version__
+        from scanalign.net.weights import weights_sha256
+
+        return cls(__version__, str(scans), tuple(str(Path(f).relative_to(scans)) for f in depth_files),
+                   pose, str(weights) if weights else None,
+                   weights_sha256(weights) if weights else None, options.loop, options.skip_edges,
+                   options.turntable is not None, options.joint is not None, options.fuse.voxel,
+                   depth_scale)
+
+
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
     """InputError (before any heavy work) for an output whose folder is missing or not
     writable, that would overwrite an input file, or that is named twice."""
@@ -602,7 +649,7 @@ def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
 
 
 def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutputs,
-                  provenance: Mapping[str, object] | None = None) -> None:
+                  provenance: Provenance | None = None) -> None:
     """Write the cloud and whatever else `outputs` names, each file atomically; the
     preview is rendered before anything is written. provenance: what made the result,
     recorded in the poses report."""

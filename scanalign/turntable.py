@@ -81,11 +81,20 @@ class CommonStep:
         return rotation_angle_deg(self.T[:3, :3])
 
     def turn_deg(self, T: np.ndarray) -> float:
-        """The signed rotation (degrees) of the (4, 4) pose T about the step's axis,
-        positive the way the step turns: -45 for a 45-degree step taken backwards."""
+        """The twist (degrees, in [-180, 180)) of the (4, 4) pose T's rotation about the
+        step's axis (its swing-twist decomposition), positive the way the step turns:
+        -45 for a 45-degree step taken backwards, whatever T turns about other axes."""
         axis = Rotation.from_matrix(self.T[:3, :3]).as_rotvec()
         axis /= max(float(np.linalg.norm(axis)), 1e-12)
-        return float(np.degrees(Rotation.from_matrix(T[:3, :3]).as_rotvec() @ axis))
+        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+        twist = 2.0 * np.degrees(np.arctan2(np.dot([x, y, z], axis), w))
+        return float((twist + 180.0) % 360.0 - 180.0)  # the quaternion's sign: +-360 apart
+
+    def has_axis(self, options: TurntableOptions) -> bool:
+        """Whether the step's rotation axis is well defined: not for a step of a few
+        degrees (noise sets the axis) nor one near 180 degrees (either sense of the
+        axis turns by about as much)."""
+        return options.agree_deg < self.angle_deg() < 180.0 - options.agree_deg
 
 
 def common_step(steps: Sequence[np.ndarray], size: float,

@@ -236,6 +236,14 @@ class TestAlignSequence:
         assert [w.split(" turns ")[0] for w in backwards] == ["pair 3->4", "pair 4->5"]
         assert all("turns -45.0°" in w for w in backwards)
 
+    def test_a_sweep_that_barely_turns_closes_no_loop_and_warns_of_no_order(self):
+        # Five views 1 degree apart: n steps come back near the start, but make no turn.
+        views = cached_turntable(5, 1.0)
+        result = align_sequence(views, pose_estimator=gt_estimator)
+        assert result.turntable_step is not None and not result.loop_closed
+        assert all(p.kind == "odometry" for p in result.pairs)
+        assert result.warnings == ()
+
     def test_joint_refinement_tightens_loose_pairwise_poses(self):
         # Pairwise ICP cut to two coarse iterations leaves the graph's views off by
         # about half a degree to a degree; the joint refinement pulls them in.

@@ -112,5 +112,16 @@ def test_turn_about_the_step_axis_is_signed():
     assert found.turn_deg(step(45.0)) == pytest.approx(45.0)
     assert found.turn_deg(np.linalg.inv(step(45.0))) == pytest.approx(-45.0)
     assert found.turn_deg(step(135.0)) == pytest.approx(135.0)
-    # A turn about a perpendicular axis is no turn about the turntable's.
-    assert found.turn_deg(step(30.0, axis=(1, 0, 0))) == pytest.approx(0.0, abs=1e-9)
+    # A turn about a perpendicular axis is no turn about the turntable's, and does not
+    # shrink the turn about it (the twist, not the rotation vector's projection).
+    tilt = step(30.0, axis=(1, 0, 0))
+    assert found.turn_deg(tilt) == pytest.approx(0.0, abs=1e-9)
+    assert found.turn_deg(step(45.0) @ tilt) == pytest.approx(45.0, abs=1e-6)
+
+
+def test_only_a_step_with_a_clear_axis_has_one():
+    options = TurntableOptions()
+    assert common_step([step(45.0)] * 4, SIZE).has_axis(options)
+    assert not common_step([step(1.0)] * 4, SIZE).has_axis(options)
+    assert not common_step([step(0.0)] * 4, SIZE).has_axis(options)
+    assert not common_step([step(179.0)] * 4, SIZE).has_axis(options)

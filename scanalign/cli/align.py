@@ -81,14 +81,13 @@ def align_command(
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
-    from scanalign import __version__
     from scanalign.fuse import FuseOptions, MeshOptions
     from scanalign.io.outputs import check_suffixes, input_files
     from scanalign.io.rgbd import is_rgbd_recording
-    from scanalign.net.weights import weights_sha256
     from scanalign.pipeline import (
         AlignOptions,
         AlignOutputs,
+        Provenance,
         align_sequence,
         check_outputs,
         check_views,
@@ -116,12 +115,8 @@ def align_command(
                            joint=JointOptions() if joint else None)
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
-    provenance = {"scanalign": __version__, "input": str(scans),
-                  "view_files": [str(f.relative_to(scans)) for f in depth_files],
-                  "pose": pose.value, "weights": str(weights_used) if weights_used else None,
-                  "weights_sha256": weights_sha256(weights_used) if weights_used else None,
-                  "loop": loop, "skip_edges": skip_edges, "turntable": turntable, "joint": joint,
-                  "voxel": voxel, "depth_scale": depth_scale if is_rgbd_recording(scans) else None}
+    provenance = Provenance.of(scans, depth_files, pose.value, weights_used, options,
+                               depth_scale if is_rgbd_recording(scans) else None)
     write_outputs(result, views, outputs, provenance)
     _summary(result, time.monotonic() - started, outputs)
 

@@ -13,6 +13,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
+from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,10 +31,10 @@ from scanalign.evaluate.sequence_metrics import (
 )
 from scanalign.fuse import FuseOptions, fuse_views
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
-from scanalign.io.pointcloud import read_mesh, read_pose_report
+from scanalign.io.pointcloud import PoseReport, read_mesh, read_pose_report
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.io.sequence import Sequence
-from scanalign.pipeline import AlignOptions, AlignResult, align_sequence
+from scanalign.pipeline import AlignOptions, AlignResult, align_sequence, loop_is_closed
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, RegisterOptions, sequence_size
 from scanalign.register.network import NetworkHypotheses
@@ -179,11 +180,10 @@ def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, s
                       mesh: tuple[np.ndarray, np.ndarray] | None = None) -> SequenceEvaluation:
     """Compare an AlignResult of `sequence` (views indexed 0..N-1) with its ground truth;
     mesh: (vertices, faces) of its object.ply, read here when not given."""
-    pairs = tuple((p.source, p.target, p.kind, p.method, p.registered, p.pruned,
-                   p.T_target_from_source) for p in result.pairs)
-    return _measure(sequence, result.T_world_from_view, result.T_world_chained, pairs,
-                    result.cloud.points, result.object_size, result.world, result.loop_closed,
-                    estimator, result.times.total, seed, warnings, mesh)
+    return _measure(sequence, result.T_world_from_view, result.T_world_chained, result.pairs,
+                    result.cloud.points, size=result.object_size, world=result.world,
+                    loop_closed=result.loop_closed, estimator=estimator, seconds=result.times.total,
+                    seed=seed, warnings=warnings, mesh=mesh)
 
 
 def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
@@ -201,38 +201,47 @@ def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
     check_sequence_ground_truth(sequence)
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
     report = read_pose_report(poses_path)
-    n = len(sequence.views)
-    views_named = [*report.T_world_from_view, *(p[end] for p in report.pairs for end in ("source", "target"))]
-    if report.n_views != n or any(not 0 <= k < n for k in views_named):
-        raise InputError(f"{poses_path}: a report of {report.n_views} views, and {folder} holds {n}")
-    if not report.T_world_from_view:
-        raise InputError(f"{poses_path}: aligns no view")
-    aligned = sorted(report.T_world_from_view)
-    cloud = fuse_views([sequence.views[k] for k in aligned], [report.T_world_from_view[k] for k in aligned],
+    _check_report_fits(report, len(sequence.views), Path(poses_path), Path(folder))
+    poses = report.T_world_from_view
+    aligned = sorted(poses)
+    cloud = fuse_views([sequence.views[k] for k in aligned], [poses[k] for k in aligned],
                        FuseOptions(), aligned)
-    pairs = tuple((p["source"], p["target"], p["kind"], p["method"], p["registered"], p["pruned"],
-                   p["T_target_from_source"]) for p in report.pairs)
-    loop_closed = any(kind == "loop" and registered and not pruned
-                      and {s, t} <= report.T_world_from_view.keys()
-                      for s, t, kind, _, registered, pruned, _ in pairs)
-    return _measure(sequence, report.T_world_from_view, None, pairs, cloud.points,
-                    sequence_size(sequence.views), report.world, loop_closed,
-                    f"poses file ({poses_path})", math.nan, seed, (), mesh)
+    return _measure(sequence, poses, None, report.pairs, cloud.points,
+                    size=sequence_size(sequence.views), world=report.world,
+                    loop_closed=loop_is_closed(report.pairs, aligned),
+                    estimator=f"poses file ({poses_path})", seconds=math.nan, seed=seed,
+                    warnings=(), mesh=mesh)
+
+
+def _check_report_fits(report: PoseReport, n_views: int, path: Path, folder: Path) -> None:
+    """InputError unless the report is of n_views views and aligns at least one."""
+    if report.n_views != n_views:
+        raise InputError(f"{path}: a report of {report.n_views} views, and {folder} holds {n_views}")
+    for p in report.pairs:
+        if not (0 <= p.source < n_views and 0 <= p.target < n_views):
+            raise InputError(f"{path}: pair {p.source}->{p.target} names a view beyond the "
+                             f"{n_views} of {folder}")
+    if not report.T_world_from_view:
+        raise InputError(f"{path}: aligns no view")
+    if not all(0 <= k < n_views for k in report.T_world_from_view):
+        raise InputError(f"{path}: poses a view beyond the {n_views} of {folder}")
 
 
 def _measure(sequence: Sequence, T_world_from_view: dict[int, np.ndarray],
-             T_world_chained: dict[int, np.ndarray] | None, pairs: tuple[tuple, ...],
-             cloud_points: np.ndarray, size: float, world: str, loop_closed: bool,
+             T_world_chained: dict[int, np.ndarray] | None, pairs: SequenceABC,
+             cloud_points: np.ndarray, *, size: float, world: str, loop_closed: bool,
              estimator: str, seconds: float, seed: int, warnings: tuple[str, ...],
              mesh: tuple[np.ndarray, np.ndarray] | None) -> SequenceEvaluation:
     """The SequenceEvaluation of world poses (and the chained ones, None when unknown),
-    pairs (source, target, kind, method, registered, pruned, T_target_from_source (4, 4))
-    and the fused cloud's (N, 3) points, against the sequence's ground truth."""
+    pairs (PairReport or ReportedPair: source, target, kind, method, registered, pruned,
+    T_target_from_source (4, 4)) and the fused cloud's (N, 3) points, against the
+    sequence's ground truth."""
     views = sequence.views
     T_gt = gt_world_poses(views)
-    measured = tuple(SequencePair(s, t, kind, method, registered, pruned,
-                                  _relative_errors(views, s, t, T, size))
-                     for s, t, kind, method, registered, pruned, T in pairs)
+    measured = tuple(SequencePair(p.source, p.target, p.kind, p.method, p.registered, p.pruned,
+                                  _relative_errors(views, p.source, p.target, p.T_target_from_source,
+                                                   size))
+                     for p in pairs)
     drift = LoopDrift(_drift(views, T_world_chained, size) if T_world_chained is not None else None,
                       _drift(views, T_world_from_view, size))
     surface = None

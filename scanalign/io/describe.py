@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -25,7 +26,7 @@ class ViewSummary:
     depth_min: float
     depth_max: float
     has_pose: bool
-    normals: str = "file"
+    normals: Literal["file", "depth"]
     """Where the normals come from: "file" (normal<k>.png) or "depth" (computed from
     the vertex map, as for a view without its normal file or an RGB-D recording)."""
 

@@ -25,7 +25,7 @@ from scanalign.errors import InputError
 from scanalign.io.atomic import atomic_path, write_json
 
 if TYPE_CHECKING:
-    from scanalign.pipeline import PairReport
+    from scanalign.pipeline import PairReport, Provenance
 
 CONVENTION = "T_world_from_view maps view camera points to world points: X_world = T X_cam"
 SIGNIFICANT_DIGITS = 10
@@ -67,26 +67,39 @@ def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGrap
 
 def write_poses(path: Path, n_views: int, T_world_from_view: Mapping[int, np.ndarray],
                 pairs: Sequence[PairReport], world: str,
-                provenance: Mapping[str, object] | None = None) -> None:
+                provenance: Provenance | None = None) -> None:
     """The poses report; views without a pose (not aligned) get null; provenance: what
-    made it (written as given, empty when None)."""
+    made it (written empty when None)."""
     views = [{"view": k, "T_world_from_view": _jsonable(T_world_from_view.get(k))}
              for k in range(n_views)]
     write_json(Path(path), {"convention": CONVENTION, "world": world, "views": views,
                             "pairs": [_jsonable(pair) for pair in pairs],
-                            "provenance": dict(provenance or {})})
+                            "provenance": _jsonable(provenance) if provenance is not None else {}})
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportedPair:
+    """One pair of a poses report, as `align` wrote it (its PairReport's fields that a
+    measurement needs); T_target_from_source: (4, 4)."""
+
+    source: int
+    target: int
+    kind: str
+    method: str
+    registered: bool
+    pruned: bool
+    T_target_from_source: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
 class PoseReport:
     """A poses report read back: T_world_from_view (4, 4) of every aligned view, the
-    number of views it covers, its world, and its pairs (source, target, kind, method,
-    registered, pruned, T_target_from_source (4, 4))."""
+    number of views it covers, its world, and its pairs."""
 
     T_world_from_view: dict[int, np.ndarray]
     n_views: int
     world: str
-    pairs: tuple[dict, ...]
+    pairs: tuple[ReportedPair, ...]
 
 
 def read_pose_report(path: Path) -> PoseReport:
@@ -96,10 +109,9 @@ def read_pose_report(path: Path) -> PoseReport:
         report = json.loads(path.read_text())
         poses = {int(entry["view"]): _matrix(entry["T_world_from_view"])
                  for entry in report["views"] if entry["T_world_from_view"] is not None}
-        pairs = tuple({"source": int(p["source"]), "target": int(p["target"]), "kind": str(p["kind"]),
-                       "method": str(p["method"]), "registered": bool(p["registered"]),
-                       "pruned": bool(p["pruned"]),
-                       "T_target_from_source": _matrix(p["T_target_from_source"])}
+        pairs = tuple(ReportedPair(int(p["source"]), int(p["target"]), str(p["kind"]), str(p["method"]),
+                                   bool(p["registered"]), bool(p["pruned"]),
+                                   _matrix(p["T_target_from_source"]))
                       for p in report.get("pairs", []))
         return PoseReport(poses, len(report["views"]), str(report.get("world", "unknown")), pairs)
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:

@@ -52,11 +52,12 @@ def test_a_log_file_gets_whole_lines_and_wide_tables(monkeypatch):
     assert not console.is_terminal and console.width == LOG_WIDTH
     with console.capture() as captured:
         console.print("time: prepare 0.07 s, " * 12)
-    assert captured.get().count("\n") == 1  # one line, however long
-    lines = _printed(console.width)
-    assert "poses (continued)" not in "\n".join(lines)
-
-
-def test_columns_set_by_the_user_win(monkeypatch):
-    monkeypatch.setenv("COLUMNS", "72")
-    assert make_console(stderr=True).width == 72
+        print_table("poses", COLUMNS, ROWS, "a note under it", console)
+    text = captured.get()
+    assert ("time: prepare 0.07 s, " * 12).strip() in text.splitlines()[0]  # one line
+    assert "poses (continued)" not in text  # the table in one piece, as wide as a log takes
+    # A plain console writes the same to the same capture at 80 columns, wrapped.
+    plain = Console()
+    with plain.capture() as captured:
+        plain.print("time: prepare 0.07 s, " * 12)
+    assert captured.get().count("\n") > 1

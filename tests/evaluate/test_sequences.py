@@ -122,6 +122,12 @@ def test_a_poses_report_scores_as_the_alignment_that_wrote_it(turntable, tiny_we
     turned = evaluate_poses(turntable, tmp_path / "turned.json")
     assert turned.trajectory.rotation_rmse_deg > 1.0 > direct.trajectory.rotation_rmse_deg
     assert turned.surface.median_pct > direct.surface.median_pct
+    # Another tool's report with the poses only: scored without pair figures.
+    del report["pairs"]
+    (tmp_path / "bare.json").write_text(json.dumps(report))
+    bare = evaluate_poses(turntable, tmp_path / "bare.json")
+    assert bare.pairs == () and not bare.loop_closed
+    assert bare.trajectory.rotation_rmse_deg == pytest.approx(turned.trajectory.rotation_rmse_deg)
 
 
 def test_a_poses_report_of_another_sequence_is_refused(turntable, tiny_weights, tmp_path):
@@ -131,6 +137,17 @@ def test_a_poses_report_of_another_sequence_is_refused(turntable, tiny_weights, 
     (tmp_path / "short.json").write_text(json.dumps(report))
     with pytest.raises(InputError, match="short.json: a report of 3 views, and .* holds 4"):
         evaluate_poses(turntable, tmp_path / "short.json")
+    stray = json.loads((tmp_path / "poses.json").read_text())
+    stray["pairs"][0]["target"] = 7
+    (tmp_path / "stray.json").write_text(json.dumps(stray))
+    with pytest.raises(InputError, match="stray.json: pair 0->7 names a view beyond the 4"):
+        evaluate_poses(turntable, tmp_path / "stray.json")
+    nothing = json.loads((tmp_path / "poses.json").read_text())
+    for entry in nothing["views"]:
+        entry["T_world_from_view"] = None
+    (tmp_path / "nothing.json").write_text(json.dumps(nothing))
+    with pytest.raises(InputError, match="nothing.json: aligns no view"):
+        evaluate_poses(turntable, tmp_path / "nothing.json")
     (tmp_path / "broken.json").write_text('{"views": [{"view": 0, "T_world_from_view": [[1, 0]]}]}')
     with pytest.raises(InputError, match="broken.json: not a readable poses report"):
         evaluate_poses(turntable, tmp_path / "broken.json")
