@@ -12,7 +12,14 @@ from typing import Annotated
 import typer
 
 from scanalign.cli.common import (
+    JOINT_HELP,
+    LOOP_HELP,
+    POSE_HELP,
+    POSE_HYPOTHESES,
+    SKIP_EDGES_HELP,
     THREADS_HELP,
+    TURNTABLE_HELP,
+    PoseChoice,
     ProgressCallback,
     check_depth_scale,
     console,
@@ -25,47 +32,23 @@ from scanalign.cli.common import (
 from scanalign.errors import InputError
 
 
-class PoseChoice(str, Enum):
-    best = "best"
-    three_step = "3step"
-    procrustes = "procrustes"
-    refined = "refined"
-    none = "none"
-
-
 class ColorBy(str, Enum):
     intensity = "intensity"
     view = "view"
-
-
-# best: None, the estimator's default order (register.network.DEFAULT_HYPOTHESES)
-POSE_HYPOTHESES = {PoseChoice.best: None, PoseChoice.three_step: ("3step",),
-                   PoseChoice.procrustes: ("procrustes",), PoseChoice.refined: ("refined",),
-                   PoseChoice.none: ()}
 
 
 @handle_errors
 def align_command(
     scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
-    pose: Annotated[PoseChoice, typer.Option(
-        help="Network pose(s) that start ICP: best = procrustes, then while each fails "
-             "3step, FPFH + RANSAC and refined (procrustes re-estimated on reprojected "
-             "views); none = classical FPFH + RANSAC only.")] = PoseChoice.best,
+    pose: Annotated[PoseChoice, typer.Option(help=POSE_HELP)] = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: $SCANALIGN_WEIGHTS, else the "
                                                  "shipped weights_train/.")] = None,
-    loop: Annotated[bool | None, typer.Option(
-        "--loop/--no-loop",
-        help="Close the loop last -> first (default: when the views go round); --no-loop "
-             "also keeps the turntable prior from assuming a full turn.")] = None,
-    skip_edges: Annotated[bool, typer.Option(help="Also register k -> k+2.")] = False,
-    turntable: Annotated[bool, typer.Option(
-        help="Detect a step common to most pairs (a turntable) and register the pairs that "
-             "disagree with it again from it.")] = True,
-    joint: Annotated[bool, typer.Option(
-        help="After the pose graph, refine each view by ICP against all its neighbours at "
-             "once (the views within 100 degrees of its view direction).")] = True,
+    loop: Annotated[bool | None, typer.Option("--loop/--no-loop", help=LOOP_HELP)] = None,
+    skip_edges: Annotated[bool, typer.Option(help=SKIP_EDGES_HELP)] = False,
+    turntable: Annotated[bool, typer.Option(help=TURNTABLE_HELP)] = True,
+    joint: Annotated[bool, typer.Option(help=JOINT_HELP)] = True,
     voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
                                                 "(default: from the data).")] = None,
     color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,

@@ -8,6 +8,7 @@ import os
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
+from enum import Enum
 from pathlib import Path
 
 import typer
@@ -101,6 +102,28 @@ def check_depth_scale(scans: Path, depth_scale: float | None) -> float:
     return depth_scale
 
 
+class PoseChoice(str, Enum):
+    best = "best"
+    three_step = "3step"
+    procrustes = "procrustes"
+    refined = "refined"
+    none = "none"
+
+
+# best: None, the estimator's default order (register.network.DEFAULT_HYPOTHESES)
+POSE_HYPOTHESES = {PoseChoice.best: None, PoseChoice.three_step: ("3step",),
+                   PoseChoice.procrustes: ("procrustes",), PoseChoice.refined: ("refined",),
+                   PoseChoice.none: ()}
+POSE_HELP = ("Network pose(s) that start ICP: best = procrustes, then while each fails 3step, "
+             "FPFH + RANSAC and refined (procrustes re-estimated on reprojected views); "
+             "none = classical FPFH + RANSAC only.")
+LOOP_HELP = ("Close the loop last -> first (default: when the views go round); --no-loop also "
+             "keeps the turntable prior from assuming a full turn.")
+SKIP_EDGES_HELP = "Also register k -> k+2."
+TURNTABLE_HELP = ("Detect a step common to most pairs (a turntable) and register the pairs that "
+                  "disagree with it again from it.")
+JOINT_HELP = ("After the pose graph, refine each view by ICP against all its neighbours at once "
+              "(the views within 100 degrees of its view direction).")
 THREADS_HELP = ("Threads of the network (0: one per core). On a machine where other work "
                 "holds cores, fewer are faster: a waiting thread stalls the others.")
 

@@ -8,7 +8,14 @@ from typing import Annotated
 import typer
 
 from scanalign.cli.common import (
+    JOINT_HELP,
+    LOOP_HELP,
+    POSE_HELP,
+    POSE_HYPOTHESES,
+    SKIP_EDGES_HELP,
     THREADS_HELP,
+    TURNTABLE_HELP,
+    PoseChoice,
     ProgressCallback,
     check_depth_scale,
     console,
@@ -48,11 +55,18 @@ def eval_command(
     poses: Annotated[Path | None, typer.Option(
         help="Score this poses report (align --poses) of the sequence instead of aligning it "
              "again.")] = None,
+    pose: Annotated[PoseChoice, typer.Option(help="Sequences, as align: " + POSE_HELP)] = PoseChoice.best,
+    loop: Annotated[bool | None, typer.Option("--loop/--no-loop", help="Sequences, as align: " + LOOP_HELP)]
+    = None,
+    skip_edges: Annotated[bool, typer.Option(help="Sequences, as align: " + SKIP_EDGES_HELP)] = False,
+    turntable: Annotated[bool, typer.Option(help="Sequences, as align: " + TURNTABLE_HELP)] = True,
+    joint: Annotated[bool, typer.Option(help="Sequences, as align: " + JOINT_HELP)] = True,
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
     mesh for a sequence (an RGB-D recording: against its trajectory, no mesh)."""
     from scanalign.evaluate.run import evaluate_path, tables, write_outputs
+    from scanalign.evaluate.sequences import AlignChoice
     from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
 
     if not gt:
@@ -64,7 +78,8 @@ def eval_command(
     names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None
     with make_progress() as progress:
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
-                                   ProgressCallback(progress), depth_scale, poses)
+                                   ProgressCallback(progress), depth_scale, poses,
+                                   AlignChoice(POSE_HYPOTHESES[pose], loop, skip_edges, turntable, joint))
     for table in tables(evaluation):
         print_table(table.title, table.columns, table.rows, table.note)
     for warning in evaluation.warnings:

@@ -18,7 +18,7 @@ from scanalign.evaluate.report import (
     write_markdown,
     write_report_json,
 )
-from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_poses, evaluate_sequence
+from scanalign.evaluate.sequences import AlignChoice, SequenceEvaluation, evaluate_poses
 from scanalign.io.dataset import is_dataset
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE
 
@@ -30,14 +30,23 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
                   weights: Path | None = None, limit: int | None = None, seed: int = 0,
                   progress: Progress | None = None,
                   depth_scale: float = DEFAULT_DEPTH_SCALE,
-                  poses: Path | None = None) -> Evaluation:
+                  poses: Path | None = None,
+                  choice: AlignChoice | None = None) -> Evaluation:
     """A dataset folder (its `split`) or one pair scene -> PairEvaluation; a sequence
     folder or an RGB-D recording -> SequenceEvaluation (`methods` and `limit` apply to
-    pairs only, `depth_scale` to recordings), of `align` run on it, or of the poses
-    report `poses` when given (sequences only)."""
+    pairs only, `depth_scale` to recordings), of `align` run on it with `choice`'s
+    options, or of the poses report `poses` when given (sequences only)."""
     path = Path(path)
+    choice = choice or AlignChoice()
     if not path.exists():
         raise InputError(f"{path}: does not exist")
+    if choice != AlignChoice():
+        if poses is not None:
+            raise InputError(f"{poses}: a poses report is scored as it is; align's options "
+                             "(--pose, --loop, --skip-edges, --no-turntable, --no-joint) do not apply")
+        if (path.is_dir() and is_dataset(path)) or (path / "flow0.png").is_file():
+            raise InputError(f"{path}: align's options (--pose, --loop, --skip-edges, "
+                             "--no-turntable, --no-joint) apply to sequences, and this is pairs")
     if poses is not None:
         if (path.is_dir() and is_dataset(path)) or (path / "flow0.png").is_file():
             raise InputError(f"{path}: --poses scores a sequence's poses report, and this is pairs")
@@ -54,7 +63,7 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
                          "by `align` (with the network when weights are found)")
     if limit is not None:
         raise InputError(f"{path}: --limit applies to pair datasets; a sequence is evaluated whole")
-    return evaluate_sequence(path, weights, seed, progress=progress, depth_scale=depth_scale)
+    return choice.evaluate(path, weights, seed, progress, depth_scale)
 
 
 def tables(evaluation: Evaluation) -> list[Table]:

@@ -36,9 +36,10 @@ from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.io.sequence import Sequence
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence, loop_is_closed
 from scanalign.preprocess import unit_cube_normalisation
-from scanalign.register import GlobalOptions, RegisterOptions, sequence_size
-from scanalign.register.network import NetworkHypotheses
+from scanalign.register import GlobalOptions, JointOptions, RegisterOptions, sequence_size
+from scanalign.register.network import DEFAULT_HYPOTHESES, NetworkHypotheses
 from scanalign.scan import View
+from scanalign.turntable import TurntableOptions
 
 Progress = Callable[[str, int, int, str], None]
 CLASSICAL = "classical: FPFH + RANSAC, ICP, pose graph"
@@ -98,18 +99,47 @@ class SequenceEvaluation:
     warnings: tuple[str, ...]
 
 
+@dataclass(frozen=True)
+class AlignChoice:
+    """How `eval` aligns a sequence, as `align`'s options say: methods, the network
+    poses that start ICP (None: the default order; (): none, FPFH + RANSAC only); loop,
+    skip_edges, turntable, joint as in AlignOptions (turntable, joint: on or off)."""
+
+    methods: tuple[str, ...] | None = None
+    loop: bool | None = None
+    skip_edges: bool = False
+    turntable: bool = True
+    joint: bool = True
+
+    def evaluate(self, folder: Path, weights: Path | None, seed: int, progress: Progress | None,
+                 depth_scale: float) -> SequenceEvaluation:
+        """evaluate_sequence with these options (and RANSAC seeded by `seed`)."""
+        options = AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)),
+                               loop=self.loop, skip_edges=self.skip_edges,
+                               turntable=TurntableOptions() if self.turntable else None,
+                               joint=JointOptions() if self.joint else None)
+        if self.methods == ():
+            return evaluate_sequence(folder, None, seed, options, progress, classical=True,
+                                     scanalign_stages=self.turntable or self.joint,
+                                     depth_scale=depth_scale)
+        return evaluate_sequence(folder, weights, seed, options, progress, depth_scale=depth_scale,
+                                 methods=self.methods)
+
+
 def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       options: AlignOptions | None = None,
                       progress: Progress | None = None,
                       classical: bool = False, scanalign_stages: bool = False,
-                      depth_scale: float = DEFAULT_DEPTH_SCALE) -> SequenceEvaluation:
+                      depth_scale: float = DEFAULT_DEPTH_SCALE,
+                      methods: tuple[str, ...] | None = None) -> SequenceEvaluation:
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
     pair, coarse-to-fine ICP, the pose graph with the loop edge (no network), without
     scanalign's turntable prior and joint refinement unless `scanalign_stages` (an
     ablation: what those stages do without the network). depth_scale: a recording's raw
-    depth units per metre.
+    depth units per metre; methods: the network poses that start ICP (None: the default
+    order).
 
     Raises InputError naming the first data JSON without R, t (a recording without its
     trajectory .log), a damaged object.ply or a named weights file that is missing;
@@ -125,13 +155,14 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         # joint refinement: they are scanalign's own.
         if not scanalign_stages:
             options = dataclasses.replace(options, turntable=None, joint=None)
-        name = CLASSICAL_WITH_STAGES if scanalign_stages else CLASSICAL
+        name = _classical_name(options)
         hypotheses, warnings = (lambda view0, view1: []), ()
     else:
         estimator, path = load_network(weights)
         if estimator is None and weights is not None:
             raise InputError(f"{path}: no such weights file")
-        hypotheses = NetworkHypotheses(estimator) if estimator is not None else None
+        hypotheses = (NetworkHypotheses(estimator, methods or DEFAULT_HYPOTHESES)
+                      if estimator is not None else None)
         name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
         warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
     started = time.perf_counter()
@@ -141,6 +172,15 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         # A sequence that does not align is a measured failure, not the end of a benchmark.
         return failed_alignment(sequence, name, time.perf_counter() - started, warnings + (str(err),))
     return measure_alignment(sequence, result, name, seed, warnings + result.warnings, mesh)
+
+
+def _classical_name(options: AlignOptions) -> str:
+    """CLASSICAL, CLASSICAL_WITH_STAGES, or the classical pipeline with the one stage on."""
+    if options.turntable is not None and options.joint is not None:
+        return CLASSICAL_WITH_STAGES
+    stages = [name for name, stage in (("turntable prior", options.turntable),
+                                       ("joint refinement", options.joint)) if stage is not None]
+    return ", ".join([CLASSICAL, *stages])
 
 
 def check_sequence_ground_truth(sequence: Sequence) -> None:

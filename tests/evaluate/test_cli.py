@@ -6,6 +6,7 @@ import shutil
 from typer.testing import CliRunner
 
 from scanalign.cli.main import app
+from scanalign.register.network import DEFAULT_HYPOTHESES
 from tests.evaluate.conftest import copy_without_pose
 
 runner = CliRunner()
@@ -214,3 +215,41 @@ def test_a_poses_report_from_align_is_scored_without_aligning_again(turntable, t
                            "none.json: not a readable poses report")):
         result = run(*args)
         assert result.exit_code == 2 and message in result.output, result.output
+
+
+def test_a_sequence_is_aligned_with_the_options_given_as_for_align(turntable, tiny_weights, tmp_path,
+                                                                  monkeypatch):
+    import scanalign.evaluate.sequences as sequences
+
+    asked = []
+
+    class Recording(sequences.NetworkHypotheses):  # the real hypotheses, their methods noted
+        def __init__(self, estimator, methods):
+            asked.append(methods)
+            super().__init__(estimator, methods)
+
+    monkeypatch.setattr(sequences, "NetworkHypotheses", Recording)
+
+    def evaluated(*options):
+        out = tmp_path / f"{len(list(tmp_path.iterdir()))}.json"
+        result = run(turntable, "--gt", "--weights", tiny_weights, "--json", out, *options)
+        assert result.exit_code == 0, result.output
+        return json.loads(out.read_text())["evaluation"]
+
+    classical = evaluated("--pose", "none", "--no-turntable", "--no-joint")
+    assert classical["estimator"] == "classical: FPFH + RANSAC, ICP, pose graph"
+    assert not any(p["method"].startswith("net") for p in classical["pairs"])
+    no_loop = evaluated("--no-loop")
+    assert not no_loop["loop_closed"] and all(p["kind"] == "odometry" for p in no_loop["pairs"])
+    assert evaluated()["estimator"].startswith("network")
+    skipping = evaluated("--pose", "3step", "--skip-edges")
+    assert any(p["kind"] == "skip" for p in skipping["pairs"])
+    assert asked[-2:] == [DEFAULT_HYPOTHESES, ("3step",)]
+
+
+def test_align_options_are_refused_where_they_do_not_apply(pair_dataset, turntable, tmp_path):
+    result = run(pair_dataset, "--gt", "--no-loop")
+    assert result.exit_code == 2 and "apply to sequences, and this is pairs" in result.output, result.output
+    (tmp_path / "poses.json").write_text("{}")
+    result = run(turntable, "--gt", "--poses", tmp_path / "poses.json", "--pose", "none")
+    assert result.exit_code == 2 and "a poses report is scored as it is" in result.output, result.output
