@@ -12,15 +12,15 @@ from typing import Annotated
 import typer
 
 from scanalign.cli.common import (
-    JOINT_HELP,
-    LOOP_HELP,
-    POSE_HELP,
     POSE_HYPOTHESES,
-    SKIP_EDGES_HELP,
-    THREADS_HELP,
-    TURNTABLE_HELP,
+    JointOption,
+    LoopOption,
     PoseChoice,
+    PoseOption,
     ProgressCallback,
+    SkipEdgesOption,
+    ThreadsOption,
+    TurntableOption,
     check_depth_scale,
     console,
     err_console,
@@ -41,14 +41,14 @@ class ColorBy(str, Enum):
 def align_command(
     scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
-    pose: Annotated[PoseChoice, typer.Option(help=POSE_HELP)] = PoseChoice.best,
+    pose: PoseOption = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: $SCANALIGN_WEIGHTS, else the "
                                                  "shipped weights_train/.")] = None,
-    loop: Annotated[bool | None, typer.Option("--loop/--no-loop", help=LOOP_HELP)] = None,
-    skip_edges: Annotated[bool, typer.Option(help=SKIP_EDGES_HELP)] = False,
-    turntable: Annotated[bool, typer.Option(help=TURNTABLE_HELP)] = True,
-    joint: Annotated[bool, typer.Option(help=JOINT_HELP)] = True,
+    loop: LoopOption = None,
+    skip_edges: SkipEdgesOption = False,
+    turntable: TurntableOption = True,
+    joint: JointOption = True,
     voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
                                                 "(default: from the data).")] = None,
     color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,
@@ -61,7 +61,7 @@ def align_command(
     strict: Annotated[bool, typer.Option(help="Fail unless every view is aligned.")] = False,
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
-    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
+    threads: ThreadsOption = 0,
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
     from scanalign.fuse import FuseOptions, MeshOptions

@@ -10,6 +10,7 @@ import textwrap
 from collections.abc import Callable, Sequence
 from enum import Enum
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.console import Console
@@ -126,6 +127,14 @@ JOINT_HELP = ("After the pose graph, refine each view by ICP against all its nei
               "(the views within 100 degrees of its view direction).")
 THREADS_HELP = ("Threads of the network (0: one per core). On a machine where other work "
                 "holds cores, fewer are faster: a waiting thread stalls the others.")
+
+# Options `align` and `eval` share (eval applies them to sequences).
+PoseOption = Annotated[PoseChoice, typer.Option(help=POSE_HELP)]
+LoopOption = Annotated[bool | None, typer.Option("--loop/--no-loop", help=LOOP_HELP)]
+SkipEdgesOption = Annotated[bool, typer.Option(help=SKIP_EDGES_HELP)]
+TurntableOption = Annotated[bool, typer.Option(help=TURNTABLE_HELP)]
+JointOption = Annotated[bool, typer.Option(help=JOINT_HELP)]
+ThreadsOption = Annotated[int, typer.Option(help=THREADS_HELP)]
 
 
 def use_threads(threads: int) -> None:

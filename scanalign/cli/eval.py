@@ -8,15 +8,15 @@ from typing import Annotated
 import typer
 
 from scanalign.cli.common import (
-    JOINT_HELP,
-    LOOP_HELP,
-    POSE_HELP,
     POSE_HYPOTHESES,
-    SKIP_EDGES_HELP,
-    THREADS_HELP,
-    TURNTABLE_HELP,
+    JointOption,
+    LoopOption,
     PoseChoice,
+    PoseOption,
     ProgressCallback,
+    SkipEdgesOption,
+    ThreadsOption,
+    TurntableOption,
     check_depth_scale,
     console,
     err_console,
@@ -51,20 +51,20 @@ def eval_command(
         help="Write a PNG of recall against the rotation threshold here.")] = None,
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
-    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 0,
+    threads: ThreadsOption = 0,
     poses: Annotated[Path | None, typer.Option(
         help="Score this poses report (align --poses) of the sequence instead of aligning it "
              "again.")] = None,
-    pose: Annotated[PoseChoice, typer.Option(help="Sequences, as align: " + POSE_HELP)] = PoseChoice.best,
-    loop: Annotated[bool | None, typer.Option("--loop/--no-loop", help="Sequences, as align: " + LOOP_HELP)]
-    = None,
-    skip_edges: Annotated[bool, typer.Option(help="Sequences, as align: " + SKIP_EDGES_HELP)] = False,
-    turntable: Annotated[bool, typer.Option(help="Sequences, as align: " + TURNTABLE_HELP)] = True,
-    joint: Annotated[bool, typer.Option(help="Sequences, as align: " + JOINT_HELP)] = True,
+    pose: PoseOption = PoseChoice.best,
+    loop: LoopOption = None,
+    skip_edges: SkipEdgesOption = False,
+    turntable: TurntableOption = True,
+    joint: JointOption = True,
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
-    mesh for a sequence (an RGB-D recording: against its trajectory, no mesh)."""
+    mesh for a sequence (an RGB-D recording: against its trajectory, no mesh), aligned with
+    align's options --pose, --loop, --skip-edges, --turntable, --joint (sequences only)."""
     from scanalign.evaluate.run import evaluate_path, tables, write_outputs
     from scanalign.evaluate.sequences import AlignChoice
     from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
