@@ -18,6 +18,7 @@ from typing import Literal
 import numpy as np
 import open3d as o3d
 
+from scanalign import __version__
 from scanalign.errors import InputError, RegistrationError
 from scanalign.fuse import FusedCloud, FuseOptions, MeshOptions, fuse_views, poisson_mesh
 from scanalign.geometry.transforms import invert, make_transform, rotation_angle_deg
@@ -632,8 +633,7 @@ class Provenance:
     def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
            options: AlignOptions, depth_scale: float | None) -> Provenance:
         """depth_scale: a recording's (None for a sequence folder)."""
-        from scanalign import __version__
-        from scanalign.net.weights import weights_sha256
+        from scanalign.net.weights import weights_sha256  # torch: only when asked
 
         return cls(__version__, str(scans), tuple(str(Path(f).relative_to(scans)) for f in depth_files),
                    pose, str(weights) if weights else None,

@@ -40,23 +40,25 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
     choice = choice or AlignChoice()
     if not path.exists():
         raise InputError(f"{path}: does not exist")
+    dataset = path.is_dir() and is_dataset(path)
+    pairs = dataset or (path / "flow0.png").is_file()
     if choice != AlignChoice():
         if poses is not None:
             raise InputError(f"{poses}: a poses report is scored as it is; align's options "
                              "(--pose, --loop, --skip-edges, --no-turntable, --no-joint) do not apply")
-        if (path.is_dir() and is_dataset(path)) or (path / "flow0.png").is_file():
+        if pairs:
             raise InputError(f"{path}: align's options (--pose, --loop, --skip-edges, "
                              "--no-turntable, --no-joint) apply to sequences, and this is pairs")
     if poses is not None:
-        if (path.is_dir() and is_dataset(path)) or (path / "flow0.png").is_file():
+        if pairs:
             raise InputError(f"{path}: --poses scores a sequence's poses report, and this is pairs")
         if weights is not None or methods or limit is not None:
             raise InputError(f"{poses}: a poses report is scored as it is; --weights, --methods "
                              "and --limit do not apply")
         return evaluate_poses(path, poses, seed, depth_scale)
-    if path.is_dir() and is_dataset(path):
+    if dataset:
         return evaluate_pairs(path, split, methods, weights, limit, seed, progress)
-    if (path / "flow0.png").is_file():
+    if pairs:
         return evaluate_scenes([path], methods, weights, seed, progress)
     if methods:
         raise InputError(f"{path}: --methods applies to pair datasets; a sequence is aligned "
