@@ -81,15 +81,38 @@ def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
     T = np.asarray(T_init, dtype=np.float64)
     estimation = _reg.TransformationEstimationPointToPlane()
     completed = True
-    for level, stage in enumerate(options.stages):
-        voxel, distance = _level(stage, source, target, options)
-        criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, stage.iterations)
+    levels = _distinct_levels(source, target, options)
+    for level, (voxel, distance, iterations) in enumerate(levels):
+        criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, iterations)
         result = _reg.registration_icp(source.at(voxel), target.at(voxel), distance, T,
                                        estimation, criteria)
         T = np.array(result.transformation)
-        last = level == len(options.stages) - 1
+        last = level == len(levels) - 1
         if not last and keep_going is not None and not keep_going(T):
             completed = False
             break
     return IcpResult(T, result.fitness, result.inlier_rmse, distance,
                      _information(source, target, voxel, distance, T), completed)
+
+
+def _distinct_levels(source: ScanCloud, target: ScanCloud,
+                     options: IcpOptions) -> list[tuple[float, float, int]]:
+    """(voxel, correspondence distance, iterations) per level, in scene units, a level
+    that poses the same problem as the one before merged into it (iterations added):
+    on sparse scans the finer voxels keep every point and the distance is held at its
+    floor of point spacings, and a second ICP call on the same clouds at the same
+    distance only rebuilds the search tree (at 160x128 the two finest levels coincide)."""
+    levels: list[tuple[float, float, int]] = []
+    for stage in options.stages:
+        voxel, distance = _level(stage, source, target, options)
+        if levels and _same_clouds(source, target, levels[-1][0], voxel) \
+                and distance == levels[-1][1]:
+            levels[-1] = (levels[-1][0], distance, levels[-1][2] + stage.iterations)
+        else:
+            levels.append((voxel, distance, stage.iterations))
+    return levels
+
+
+def _same_clouds(source: ScanCloud, target: ScanCloud, voxel_a: float, voxel_b: float) -> bool:
+    """Both voxel sizes give both views' full clouds (neither is downsampled)."""
+    return all(voxel <= cloud.spacing for voxel in (voxel_a, voxel_b) for cloud in (source, target))

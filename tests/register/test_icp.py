@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from scanalign.register.cloud import ScanCloud
-from scanalign.register.icp import evaluate_pose, refine_icp
-from scanalign.register.options import IcpOptions
+import dataclasses
+
+from scanalign.register.icp import _distinct_levels, evaluate_pose, refine_icp
+from scanalign.register.options import IcpOptions, IcpStage
 from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed, pose_errors
 
 
@@ -44,6 +46,30 @@ class TestRefineIcp:
         _, _, source, target = pair
         result = refine_icp(source, target, np.eye(4), IcpOptions())
         assert result.distance >= 2.0 * max(source.spacing, target.spacing) - 1e-12
+
+
+class TestLevels:
+    def test_sparse_scans_merge_the_levels_that_pose_the_same_problem(self, pair):
+        _, _, source, target = pair  # 160x128: the two finest voxels keep every point
+        levels = _distinct_levels(source, target, IcpOptions())
+        stages = IcpOptions().stages
+        assert [iterations for _, _, iterations in levels] == [
+            stages[0].iterations, stages[1].iterations + stages[2].iterations]
+
+    def test_dense_scans_keep_every_level(self, pair):
+        _, _, source, target = pair
+        dense = [dataclasses.replace(c, spacing=1e-4 * c.size, _levels={}) for c in (source, target)]
+        assert len(_distinct_levels(*dense, IcpOptions())) == len(IcpOptions().stages)
+
+    def test_merged_levels_refine_as_the_levels_run_one_by_one(self, pair):
+        view0, view1, source, target = pair
+        T_start = perturbed(gt_T_1_from_0(view0, view1), view0, 5.0, shift=0.02 * source.size)
+        merged = refine_icp(source, target, T_start, IcpOptions())
+        T = T_start
+        for stage in IcpOptions().stages:
+            T = refine_icp(source, target, T, IcpOptions(stages=(stage,))).T_1_from_0
+        angle, shift = pose_errors(merged.T_1_from_0, T)
+        assert angle < 0.01 and shift < 1e-4 * source.size
 
 
 class TestEvaluatePose:
