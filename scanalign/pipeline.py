@@ -33,6 +33,7 @@ from scanalign.graph import (
 from scanalign.io.outputs import check_output_paths
 from scanalign.io.png import write_png
 from scanalign.io.pointcloud import rounded, write_mesh, write_point_cloud, write_pose_graph, write_poses
+from scanalign.isolate import Isolation
 from scanalign.preview import preview_image
 from scanalign.register import (
     JointOptions,
@@ -258,9 +259,10 @@ class _Clock:
 
 
 def check_views(views: Sequence[View], min_valid_pixels: int, source: Path | None = None,
-                depth_files: Sequence[Path] | None = None) -> None:
+                depth_files: Sequence[Path] | None = None, kept: str = "") -> None:
     """InputError unless there are 2+ views, each with enough valid depth pixels; the
-    messages name `source` (the input) and view k's depth_files[k] when given."""
+    messages name `source` (the input) and view k's depth_files[k] when given, and say
+    `kept` of the pixels (which of them were kept)."""
     if len(views) < 2:
         where = f"{source}: holds" if source is not None else "got"
         raise InputError(f"{where} {len(views)} view(s); at least 2 are needed to align")
@@ -268,7 +270,7 @@ def check_views(views: Sequence[View], min_valid_pixels: int, source: Path | Non
         valid = int(view.mask.sum())
         if valid < min_valid_pixels:
             name = depth_files[k] if depth_files is not None else f"view {k}"
-            raise InputError(f"{name}: only {valid} valid depth pixels, "
+            raise InputError(f"{name}: only {valid} valid depth pixels{kept}, "
                              f"at least {min_valid_pixels} are needed to register the view")
 
 
@@ -628,18 +630,29 @@ class Provenance:
     joint: bool
     voxel: float | None
     depth_scale: float | None
+    depth_range: tuple[float | None, float | None] | None = None
+    remove_plane: bool = False
 
     @classmethod
     def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
-           options: AlignOptions, depth_scale: float | None) -> Provenance:
-        """depth_scale: a recording's (None for a sequence folder)."""
+           options: AlignOptions, depth_scale: float | None,
+           isolation: Isolation | None = None) -> Provenance:
+        """depth_scale: a recording's (None for a sequence folder); isolation: what of each
+        view was kept (None: all)."""
         from scanalign.net.weights import weights_sha256  # torch: only when asked
 
         return cls(__version__, str(scans), tuple(str(Path(f).relative_to(scans)) for f in depth_files),
                    pose, str(weights) if weights else None,
                    weights_sha256(weights) if weights else None, options.loop, options.skip_edges,
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
-                   depth_scale)
+                   depth_scale, _depth_window(isolation), bool(isolation and isolation.remove_plane))
+
+
+def _depth_window(isolation: Isolation | None) -> tuple[float | None, float | None] | None:
+    """(near, far) of the isolation, None without a bound."""
+    if isolation is None or (isolation.near is None and isolation.far is None):
+        return None
+    return isolation.near, isolation.far
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:

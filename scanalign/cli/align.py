@@ -13,11 +13,13 @@ import typer
 
 from scanalign.cli.common import (
     POSE_HYPOTHESES,
+    DepthRangeOption,
     JointOption,
     LoopOption,
     PoseChoice,
     PoseOption,
     ProgressCallback,
+    RemovePlaneOption,
     SkipEdgesOption,
     ThreadsOption,
     TurntableOption,
@@ -26,6 +28,7 @@ from scanalign.cli.common import (
     err_console,
     handle_errors,
     make_progress,
+    parse_isolation,
     print_table,
     use_threads,
 )
@@ -61,6 +64,8 @@ def align_command(
     strict: Annotated[bool, typer.Option(help="Fail unless every view is aligned.")] = False,
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
+    depth_range: DepthRangeOption = None,
+    remove_plane: RemovePlaneOption = False,
     threads: ThreadsOption = 0,
 ) -> None:
     """Align a turntable sequence of partial scans into one fused point cloud."""
@@ -82,14 +87,16 @@ def align_command(
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
         raise InputError(f"--voxel {voxel}: must be positive (a size in scene units)")
     depth_scale = check_depth_scale(scans, depth_scale)
+    isolation = parse_isolation(depth_range, remove_plane)
     use_threads(threads)
     outputs = AlignOutputs(cloud=output, mesh=mesh, poses=poses, pose_graph=pose_graph, preview=preview)
     check_suffixes({"cloud": (output, ".ply"), "mesh": (mesh, ".ply"), "poses": (poses, ".json"),
                     "pose graph": (pose_graph, ".json"), "preview": (preview, ".png")})
     check_outputs(outputs, input_files(scans))
     started = time.monotonic()
-    views, depth_files = _load(scans, depth_scale)
-    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files)
+    views, depth_files = _load(scans, depth_scale, isolation)
+    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files,
+                " within --depth-range / beside the plane" if isolation.active else "")
     estimator, weights_used = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
@@ -99,16 +106,16 @@ def align_command(
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     provenance = Provenance.of(scans, depth_files, pose.value, weights_used, options,
-                               depth_scale if is_rgbd_recording(scans) else None)
+                               depth_scale if is_rgbd_recording(scans) else None, isolation)
     write_outputs(result, views, outputs, provenance)
     _summary(result, time.monotonic() - started, outputs)
 
 
-def _load(scans: Path, depth_scale: float):
-    """(views, the depth file of each view, for messages)."""
+def _load(scans: Path, depth_scale: float, isolation):
+    """(views, the depth file of each view, for messages), each view kept to `isolation`."""
     from scanalign.io.rgbd import depth_frames, is_rgbd_recording, read_scans
 
-    sequence = read_scans(scans, depth_scale)
+    sequence = read_scans(scans, depth_scale, isolation)
     if is_rgbd_recording(scans):
         return sequence.views, depth_frames(scans)
     return sequence.views, [scans / f"depth{k}.png" for k in sequence.view_ids]

@@ -128,6 +128,13 @@ JOINT_HELP = ("After the pose graph, refine each view by ICP against all its nei
 THREADS_HELP = ("Threads of the network (0: one per core). On a machine where other work "
                 "holds cores, fewer are faster: a waiting thread stalls the others.")
 
+DEPTH_RANGE_HELP = ("Keep only what lies NEAR to FAR from the camera (camera z; metres for RGB-D "
+                    "recordings, else the depth's units; either may be left out, as in :0.9): "
+                    "cuts away the room behind a real scan's object.")
+REMOVE_PLANE_HELP = ("Remove the table the object stands on (the largest plane with the object on "
+                     "the camera's side) and whatever lies beyond it; with --depth-range, which "
+                     "cuts the walls and floor first.")
+
 # Options `align` and `eval` share (eval applies them to sequences).
 PoseOption = Annotated[PoseChoice, typer.Option(help=POSE_HELP)]
 LoopOption = Annotated[bool | None, typer.Option("--loop/--no-loop", help=LOOP_HELP)]
@@ -135,6 +142,26 @@ SkipEdgesOption = Annotated[bool, typer.Option(help=SKIP_EDGES_HELP)]
 TurntableOption = Annotated[bool, typer.Option(help=TURNTABLE_HELP)]
 JointOption = Annotated[bool, typer.Option(help=JOINT_HELP)]
 ThreadsOption = Annotated[int, typer.Option(help=THREADS_HELP)]
+DepthRangeOption = Annotated[str | None, typer.Option(metavar="NEAR:FAR", help=DEPTH_RANGE_HELP)]
+RemovePlaneOption = Annotated[bool, typer.Option(help=REMOVE_PLANE_HELP)]
+
+
+def parse_isolation(depth_range: str | None, remove_plane: bool):
+    """The Isolation of --depth-range NEAR:FAR and --remove-plane, or InputError."""
+    from scanalign.isolate import Isolation
+
+    near = far = None
+    if depth_range is not None:
+        parts = depth_range.split(":")
+        try:
+            if len(parts) != 2 or not any(p.strip() for p in parts):
+                raise ValueError("not NEAR:FAR")
+            near, far = (float(p) if p.strip() else None for p in parts)
+            return Isolation(near, far, remove_plane)
+        except ValueError as err:
+            raise InputError(f"--depth-range {depth_range}: {err} (NEAR:FAR in the depth's units, "
+                             "e.g. 0.3:0.9 or :0.9)") from None
+    return Isolation(remove_plane=remove_plane)
 
 
 def use_threads(threads: int) -> None:

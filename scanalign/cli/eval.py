@@ -9,11 +9,13 @@ import typer
 
 from scanalign.cli.common import (
     POSE_HYPOTHESES,
+    DepthRangeOption,
     JointOption,
     LoopOption,
     PoseChoice,
     PoseOption,
     ProgressCallback,
+    RemovePlaneOption,
     SkipEdgesOption,
     ThreadsOption,
     TurntableOption,
@@ -22,6 +24,7 @@ from scanalign.cli.common import (
     err_console,
     handle_errors,
     make_progress,
+    parse_isolation,
     print_table,
     use_threads,
 )
@@ -60,6 +63,8 @@ def eval_command(
     skip_edges: SkipEdgesOption = False,
     turntable: TurntableOption = True,
     joint: JointOption = True,
+    depth_range: DepthRangeOption = None,
+    remove_plane: RemovePlaneOption = False,
 ) -> None:
     """Measure scanalign and its peers against ground truth: EPE (visible / occluded), AE,
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
@@ -72,6 +77,7 @@ def eval_command(
     if not gt:
         raise InputError("eval compares with the ground truth: pass --gt")
     depth_scale = check_depth_scale(path, depth_scale)
+    isolation = parse_isolation(depth_range, remove_plane)
     use_threads(threads)
     check_suffixes({"JSON": (json_path, ".json"), "markdown": (markdown, ".md"), "plot": (plot, ".png")})
     check_output_paths([json_path, markdown, plot], input_files(path) + ([poses] if poses else []))
@@ -79,7 +85,8 @@ def eval_command(
     with make_progress() as progress:
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
                                    ProgressCallback(progress), depth_scale, poses,
-                                   AlignChoice(POSE_HYPOTHESES[pose], loop, skip_edges, turntable, joint))
+                                   AlignChoice(POSE_HYPOTHESES[pose], loop, skip_edges, turntable, joint),
+                                   isolation)
     for table in tables(evaluation):
         print_table(table.title, table.columns, table.rows, table.note)
     for warning in evaluation.warnings:

@@ -8,7 +8,14 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from scanalign.cli.common import check_depth_scale, console, handle_errors
+from scanalign.cli.common import (
+    DepthRangeOption,
+    RemovePlaneOption,
+    check_depth_scale,
+    console,
+    handle_errors,
+    parse_isolation,
+)
 from scanalign.io.describe import PathSummary, depth_span, describe
 
 
@@ -18,10 +25,14 @@ def info_command(
         help="A sequence, pair scene or dataset folder, or an RGB-D recording.")],
     depth_scale: Annotated[float | None, typer.Option(
         help="RGB-D recordings: raw depth units per metre (default 1000, millimetres).")] = None,
+    depth_range: DepthRangeOption = None,
+    remove_plane: RemovePlaneOption = False,
 ) -> None:
     """Describe views, resolution, valid pixels, depth range, where the normals come from
-    and what ground truth is there."""
-    summary = describe(path, check_depth_scale(path, depth_scale))
+    and what ground truth is there; with --depth-range / --remove-plane, of what align
+    would keep of each view."""
+    summary = describe(path, check_depth_scale(path, depth_scale),
+                       parse_isolation(depth_range, remove_plane))
     console.print(f"[bold]{summary.path}[/]: {summary.kind}")
     if summary.kind == "dataset":
         _print_dataset(summary)

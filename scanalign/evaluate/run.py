@@ -21,6 +21,7 @@ from scanalign.evaluate.report import (
 from scanalign.evaluate.sequences import AlignChoice, SequenceEvaluation, evaluate_poses
 from scanalign.io.dataset import is_dataset
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE
+from scanalign.isolate import Isolation
 
 Evaluation = PairEvaluation | SequenceEvaluation
 Progress = Callable[[str, int, int, str], None]
@@ -31,11 +32,12 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
                   progress: Progress | None = None,
                   depth_scale: float = DEFAULT_DEPTH_SCALE,
                   poses: Path | None = None,
-                  choice: AlignChoice | None = None) -> Evaluation:
+                  choice: AlignChoice | None = None,
+                  isolation: Isolation | None = None) -> Evaluation:
     """A dataset folder (its `split`) or one pair scene -> PairEvaluation; a sequence
     folder or an RGB-D recording -> SequenceEvaluation (`methods` and `limit` apply to
-    pairs only, `depth_scale` to recordings), of `align` run on it with `choice`'s
-    options, or of the poses report `poses` when given (sequences only)."""
+    pairs only, `depth_scale` to recordings, `isolation` to sequences), of `align` run on
+    it with `choice`'s options, or of the poses report `poses` when given (sequences only)."""
     path = Path(path)
     choice = choice or AlignChoice()
     if not path.exists():
@@ -49,13 +51,16 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
         if pairs:
             raise InputError(f"{path}: align's options (--pose, --loop, --skip-edges, "
                              "--no-turntable, --no-joint) apply to sequences, and this is pairs")
+    if pairs and isolation is not None and isolation.active:
+        raise InputError(f"{path}: --depth-range and --remove-plane apply to sequences and "
+                         "recordings, and this is pairs")
     if poses is not None:
         if pairs:
             raise InputError(f"{path}: --poses scores a sequence's poses report, and this is pairs")
         if weights is not None or methods or limit is not None:
             raise InputError(f"{poses}: a poses report is scored as it is; --weights, --methods "
                              "and --limit do not apply")
-        return evaluate_poses(path, poses, seed, depth_scale)
+        return evaluate_poses(path, poses, seed, depth_scale, isolation)
     if dataset:
         return evaluate_pairs(path, split, methods, weights, limit, seed, progress)
     if pairs:
@@ -65,7 +70,7 @@ def evaluate_path(path: Path, split: str = "test", methods: Sequence[str] | None
                          "by `align` (with the network when weights are found)")
     if limit is not None:
         raise InputError(f"{path}: --limit applies to pair datasets; a sequence is evaluated whole")
-    return choice.evaluate(path, weights, seed, progress, depth_scale)
+    return choice.evaluate(path, weights, seed, progress, depth_scale, isolation)
 
 
 def tables(evaluation: Evaluation) -> list[Table]:

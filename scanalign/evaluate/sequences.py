@@ -34,6 +34,7 @@ from scanalign.geometry.transforms import apply, invert, make_transform, relativ
 from scanalign.io.pointcloud import PoseReport, read_mesh, read_pose_report
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.io.sequence import Sequence
+from scanalign.isolate import Isolation
 from scanalign.pipeline import AlignOptions, AlignResult, align_sequence, loop_is_closed
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, JointOptions, RegisterOptions, sequence_size
@@ -112,7 +113,7 @@ class AlignChoice:
     joint: bool = True
 
     def evaluate(self, folder: Path, weights: Path | None, seed: int, progress: Progress | None,
-                 depth_scale: float) -> SequenceEvaluation:
+                 depth_scale: float, isolation: Isolation | None = None) -> SequenceEvaluation:
         """evaluate_sequence with these options (and RANSAC seeded by `seed`)."""
         options = AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)),
                                loop=self.loop, skip_edges=self.skip_edges,
@@ -121,9 +122,9 @@ class AlignChoice:
         if self.methods == ():
             return evaluate_sequence(folder, None, seed, options, progress, classical=True,
                                      scanalign_stages=self.turntable or self.joint,
-                                     depth_scale=depth_scale)
+                                     depth_scale=depth_scale, isolation=isolation)
         return evaluate_sequence(folder, weights, seed, options, progress, depth_scale=depth_scale,
-                                 methods=self.methods)
+                                 methods=self.methods, isolation=isolation)
 
 
 def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
@@ -131,7 +132,8 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       progress: Progress | None = None,
                       classical: bool = False, scanalign_stages: bool = False,
                       depth_scale: float = DEFAULT_DEPTH_SCALE,
-                      methods: tuple[str, ...] | None = None) -> SequenceEvaluation:
+                      methods: tuple[str, ...] | None = None,
+                      isolation: Isolation | None = None) -> SequenceEvaluation:
     """Align the sequence in `folder` (network hypotheses when a weights file is found,
     else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
@@ -139,13 +141,13 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     scanalign's turntable prior and joint refinement unless `scanalign_stages` (an
     ablation: what those stages do without the network). depth_scale: a recording's raw
     depth units per metre; methods: the network poses that start ICP (None: the default
-    order).
+    order); isolation: what of each view is kept (align's --depth-range, --remove-plane).
 
     Raises InputError naming the first data JSON without R, t (a recording without its
     trajectory .log), a damaged object.ply or a named weights file that is missing;
     RegistrationError when nothing aligns.
     """
-    sequence = read_scans(Path(folder), depth_scale)
+    sequence = read_scans(Path(folder), depth_scale, isolation)
     check_sequence_ground_truth(sequence)
     # Read before the alignment: a damaged mesh is bad input, found before heavy work.
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
@@ -227,17 +229,18 @@ def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, s
 
 
 def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
-                   depth_scale: float = DEFAULT_DEPTH_SCALE) -> SequenceEvaluation:
+                   depth_scale: float = DEFAULT_DEPTH_SCALE,
+                   isolation: Isolation | None = None) -> SequenceEvaluation:
     """The poses report at `poses_path` (`align --poses`, or another tool's poses in its
     format) against the ground truth of the sequence in `folder`, without aligning
     again: the figures of `evaluate_sequence` but the chained odometry's and the time,
     which a report does not hold; the mesh figures on the views fused at its poses (the
-    default fusion of `align`).
+    default fusion of `align`), of what `isolation` keeps of each view.
 
     Raises InputError for an unreadable report, one of another number of views, and what
     evaluate_sequence refuses.
     """
-    sequence = read_scans(Path(folder), depth_scale)
+    sequence = read_scans(Path(folder), depth_scale, isolation)
     check_sequence_ground_truth(sequence)
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
     report = read_pose_report(poses_path)

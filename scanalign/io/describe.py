@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -12,9 +13,11 @@ from scanalign.errors import InputError
 from scanalign.io.dataset import SPLITS, is_dataset, list_scenes, read_manifest
 from scanalign.io.pairs import read_pair
 from scanalign.io.pointcloud import read_mesh
-from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_rgbd_recording
-from scanalign.io.sequence import read_sequence
+from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.scan import View
+
+if TYPE_CHECKING:
+    from scanalign.isolate import Isolation
 
 
 @dataclass
@@ -57,21 +60,27 @@ def summarise_view(view_id: int, view: View, folder: Path | None = None) -> View
     """folder: where the view's files are (None: a recording, normals from depth)."""
     valid = view.depth[view.mask]
     has_normals = folder is not None and (folder / f"normal{view_id}.png").is_file()
-    return ViewSummary(view_id, view.shape[1], view.shape[0], int(valid.size),
-                       float(valid.min()), float(valid.max()), view.has_pose,
-                       "file" if has_normals else "depth")
+    lo, hi = (float(valid.min()), float(valid.max())) if valid.size else (math.nan, math.nan)
+    return ViewSummary(view_id, view.shape[1], view.shape[0], int(valid.size), lo, hi,
+                       view.has_pose, "file" if has_normals else "depth")
 
 
-def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> PathSummary:
+def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
+             isolation: Isolation | None = None) -> PathSummary:
     """Read what is at `path` (checking it) and summarise it; depth_scale: an RGB-D
-    recording's raw depth units per metre."""
+    recording's raw depth units per metre; isolation: what of each view of a sequence or
+    recording to keep (align's --depth-range, --remove-plane), None for everything."""
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: does not exist")
+    pairs = path.is_dir() and is_dataset(path) or (path / "flow0.png").is_file()
+    if pairs and isolation is not None and isolation.active:
+        raise InputError(f"{path}: --depth-range and --remove-plane apply to sequences and "
+                         "recordings, and this is pairs")
     if path.is_dir() and is_dataset(path):
         return _describe_dataset(path)
     if path.is_dir() and is_rgbd_recording(path):
-        views = read_rgbd_recording(path, depth_scale)
+        views = read_scans(path, depth_scale, isolation).views
         return PathSummary(path, "rgbd", [summarise_view(i, v) for i, v in enumerate(views)])
     if (path / "flow0.png").is_file():
         pair = read_pair(path)
@@ -79,7 +88,7 @@ def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> PathSummar
                                           summarise_view(1, pair.view1, path)],
                            has_flow=pair.flow01 is not None,
                            has_dense_flow=pair.flowdense01 is not None)
-    seq = read_sequence(path)
+    seq = read_scans(path, depth_scale, isolation)
     problem = None
     if seq.mesh_path is not None:
         try:

@@ -9,9 +9,11 @@ padded or not).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -22,6 +24,9 @@ from scanalign.geometry.transforms import invert, is_rotation
 from scanalign.io.png import read_png
 from scanalign.io.sequence import Sequence, read_sequence
 from scanalign.scan import View
+
+if TYPE_CHECKING:
+    from scanalign.isolate import Isolation
 
 FRAME_SUFFIXES = {".png", ".jpg", ".jpeg"}
 INTRINSIC_NAMES = ("intrinsic.json", "camera_intrinsic.json")
@@ -117,13 +122,21 @@ def read_rgbd_recording(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) 
     return views
 
 
-def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> Sequence:
+def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
+               isolation: Isolation | None = None) -> Sequence:
     """A sequence folder, or an RGB-D recording as a Sequence (views numbered 0.. in frame
-    order, no mesh; depth_scale: its raw depth units per metre)."""
+    order, no mesh; depth_scale: its raw depth units per metre); isolation: what of each
+    view to keep (the object without the room), None for everything."""
     if not is_rgbd_recording(folder):
-        return read_sequence(folder)
-    views = read_rgbd_recording(folder, depth_scale)
-    return Sequence(views, list(range(len(views))), Path(folder), None)
+        sequence = read_sequence(folder)
+    else:
+        views = read_rgbd_recording(folder, depth_scale)
+        sequence = Sequence(views, list(range(len(views))), Path(folder), None)
+    if isolation is None or not isolation.active:
+        return sequence
+    from scanalign.isolate import isolate_views  # Open3D: loaded only when asked for
+
+    return dataclasses.replace(sequence, views=isolate_views(sequence.views, isolation))
 
 
 def _read_frame(color_path, depth_path, K, size, depth_scale, T_world_from_cam) -> View:

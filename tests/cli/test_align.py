@@ -15,7 +15,7 @@ from scanalign.geometry.transforms import invert, make_transform, rotation_error
 from scanalign.io.views import write_view
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.weights import save_weights
-from tests.register.scenes import cached_turntable
+from tests.register.scenes import cached_turntable, in_a_room
 from tests.train.conftest import TINY_FLOW, TINY_POSE
 
 runner = CliRunner()
@@ -238,3 +238,42 @@ def test_weights_with_nan(sequence, tmp_path):
     _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--weights", bad),
                     f"{bad}: non-finite values", tmp_path)
     assert not (tmp_path / "c.ply").exists()
+
+
+@pytest.fixture(scope="module")
+def room_sequence(tmp_path_factory):
+    """The 8 x 45 sequence as a real recording would see it: on a table, before a wall."""
+    folder = tmp_path_factory.mktemp("room")
+    for k, view in enumerate(cached_turntable(8, 45.0)):
+        write_view(folder, k, in_a_room(view))
+    return folder
+
+
+def test_depth_range_and_remove_plane_cut_away_the_room(room_sequence, tmp_path):
+    out, report = tmp_path / "c.ply", tmp_path / "poses.json"
+    result = _align(room_sequence, "-o", out, "--pose", "none", "--poses", report,
+                    "--depth-range", ":5", "--remove-plane")
+    assert result.exit_code == 0, result.output
+    assert "aligned 8/8 views" in result.output
+    # The fused cloud is the blob's alone: nothing of the table or the wall is left.
+    points = np.asarray(o3d.io.read_point_cloud(str(out)).points)
+    assert np.abs(points).max() < 2.0 and len(points) > 1000  # the world: the blob's frame
+    poses = json.loads(report.read_text())
+    assert poses["provenance"]["depth_range"] == [None, 5.0]
+    assert poses["provenance"]["remove_plane"] is True
+
+
+@pytest.mark.parametrize("value, problem", [("0.8:0.3", "near 0.8 must be below far 0.3"),
+                                            ("0.5", "not NEAR:FAR"), (":", "not NEAR:FAR"),
+                                            ("a:1", "could not convert"),
+                                            ("-1:2", "near -1.0: must be a distance of 0 or more")])
+def test_a_depth_range_that_is_not_one_is_refused(sequence, tmp_path, value, problem):
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none",
+                           "--depth-range", value), f"--depth-range {value}: {problem}", tmp_path)
+
+
+def test_a_depth_range_that_leaves_a_view_too_little_is_named(sequence, tmp_path):
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none",
+                           "--depth-range", ":1"),
+                    f"{sequence / 'depth0.png'}: only 0 valid depth pixels within --depth-range",
+                    tmp_path)

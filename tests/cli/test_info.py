@@ -183,3 +183,24 @@ def test_info_reads_a_recording_in_other_depth_units(tmp_path):
     assert depth_max["1000"] == pytest.approx(5 * depth_max["5000"], rel=0.01)
     result = runner.invoke(app, ["info", str(tmp_path / "seq"), "--depth-scale", "1000"])
     assert result.exit_code == 2 and "applies to RGB-D recordings" in result.output
+
+
+def test_info_counts_what_a_depth_range_and_the_plane_cut_keep(tmp_path):
+    from tests.register.scenes import cached_turntable, in_a_room
+
+    folder = tmp_path / "room"
+    folder.mkdir()
+    views = cached_turntable(2, 45.0)
+    for k, view in enumerate(views):
+        write_view(folder, k, in_a_room(view))
+    everything = runner.invoke(app, ["info", str(folder)])
+    kept = runner.invoke(app, ["info", str(folder), "--depth-range", ":5", "--remove-plane"])
+    assert everything.exit_code == 0 and kept.exit_code == 0, kept.output
+    height, width = views[0].shape
+    assert f"│ {width * height} (100 %)" in everything.output
+    # Of the room, the blob alone is left (within a few pixels of its rendered mask).
+    counts = [int(line.split("│")[3].split()[0]) for line in kept.output.splitlines()
+              if line.startswith("│ ") and "x" in line.split("│")[2]]
+    assert len(counts) == 2
+    for count, view in zip(counts, views, strict=True):
+        assert abs(count - int(view.mask.sum())) <= 0.02 * view.mask.sum()

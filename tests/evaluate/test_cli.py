@@ -253,3 +253,22 @@ def test_align_options_are_refused_where_they_do_not_apply(pair_dataset, turntab
     (tmp_path / "poses.json").write_text("{}")
     result = run(turntable, "--gt", "--poses", tmp_path / "poses.json", "--pose", "none")
     assert result.exit_code == 2 and "a poses report is scored as it is" in result.output, result.output
+
+
+def test_the_room_around_a_scan_is_cut_away_as_for_align(pair_dataset, tmp_path):
+    from scanalign.io.views import write_view
+    from tests.register.scenes import cached_turntable, in_a_room
+
+    room = tmp_path / "room"
+    room.mkdir()
+    for k, view in enumerate(cached_turntable(8, 45.0)):
+        write_view(room, k, in_a_room(view))
+    ate = {}
+    for name, extra in (("as seen", ()), ("isolated", ("--depth-range", ":5", "--remove-plane"))):
+        result = run(room, "--gt", "--pose", "none", "--json", tmp_path / f"{name}.json", *extra)
+        assert result.exit_code == 0, result.output
+        report = json.loads((tmp_path / f"{name}.json").read_text())["evaluation"]
+        ate[name] = report["trajectory"]["rotation_rmse_deg"]
+    assert ate["isolated"] < 0.5 * ate["as seen"], ate
+    result = run(pair_dataset, "--gt", "--depth-range", ":5")
+    assert result.exit_code == 2 and "apply to sequences and recordings" in result.output, result.output

@@ -120,3 +120,40 @@ def pose_errors(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
     """(rotation error in degrees, translation error in scene units)."""
     return (rotation_error_deg(T_est[:3, :3], T_gt[:3, :3]),
             float(np.linalg.norm(T_est[:3, 3] - T_gt[:3, 3])))
+
+
+TABLE_Y = 1.05
+"""World y of the table top the blob stands on (world up is -y; the blob reaches 1.04)."""
+
+
+def in_a_room(view: View, table_half_width: float = 1.5, table_far: float = 4.5,
+              wall_z: float = 6.0) -> View:
+    """The view as a real recording would see it: the blob on a table (the world plane
+    y = TABLE_Y, seen where camera |x| < table_half_width and z < table_far) in front of
+    a wall at camera z = `wall_z`. Table and wall stand still with the camera while the
+    object turns (the table's plane is square to the turn's axis), so they look the same
+    in every view."""
+    from scanalign.geometry.camera import pixel_rays
+
+    h, w = view.shape
+    rays = pixel_rays(view.K, h, w)
+    # Table: n.X + o = 0 in the camera frame, n = R UP, through R (0, TABLE_Y, 0) + t.
+    normal = view.R @ UP
+    offset = -normal @ (view.R @ np.array([0.0, TABLE_Y, 0.0]) + view.t)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_table = -offset / (rays @ normal)
+        s_wall = wall_z / rays[..., 2]
+    on_table = (s_table > 0) & np.isfinite(s_table)
+    seen = rays * np.where(on_table, s_table, 0)[..., None]
+    on_table &= (np.abs(seen[..., 0]) < table_half_width) & (seen[..., 2] < table_far)
+    table = np.where(on_table, s_table, np.inf)
+    wall = np.where(s_wall > 0, s_wall, np.inf)
+    obj = np.where(view.mask, view.depth, np.inf)
+    depth = np.minimum(np.minimum(obj, table), wall)
+    which = np.argmin(np.stack([obj, table, wall]), axis=0)
+    normals = view.normals.copy()
+    normals[which == 1] = -normal * np.sign(offset)  # towards the camera (origin)
+    normals[which == 2] = (0.0, 0.0, -1.0)
+    image = np.where(which == 0, view.image, np.where(which == 1, 90, 160)).astype(np.uint8)
+    return View(image=image, depth=np.where(np.isfinite(depth), depth, 0).astype(np.float32),
+                normals=normals.astype(np.float32), K=view.K, R=view.R, t=view.t)

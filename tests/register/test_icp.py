@@ -1,13 +1,13 @@
 """Coarse-to-fine point-to-plane ICP recovers a known pose from a nearby start."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from scanalign.register.cloud import ScanCloud
-import dataclasses
-
 from scanalign.register.icp import _distinct_levels, evaluate_pose, refine_icp
-from scanalign.register.options import IcpOptions, IcpStage
+from scanalign.register.options import IcpOptions
 from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed, pose_errors
 
 
