@@ -4,7 +4,9 @@ and write the results table (markdown + JSON + recall plot).
 The set: pair scenes of the test objects (unseen in training) in both light modes (each
 pair draws its light mode), in angle ranges of 30-60 and 60-100 degrees by default, and
 turntable sequences of the test objects: 8 views 45 degrees apart, plus 5 views at 72
-and 4 views at 90 degrees, alternating inconsistent and consistent light.
+and 4 views at 90 degrees, alternating inconsistent and consistent light; optionally the
+same sequences again as a depth sensor would see them (SENSOR), to show what noise and
+holes cost.
 
 Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 400] ...
 (--help lists the options); the printed command reproduces the table exactly.
@@ -13,6 +15,7 @@ Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 400]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import sys
@@ -41,19 +44,28 @@ from scanalign.evaluate.run import recall_panels
 from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
 from scanalign.evaluate.targets import benchmark_targets, targets_table
 from scanalign.io.dataset import list_scenes
-from scanalign.synth import PairOptions, render_dataset, render_sequence
+from scanalign.synth import PairOptions, Realism, render_dataset, render_sequence
+
+SENSOR = Realism(depth_noise=0.008, grazing_deg=70.0, dropout=0.05)
+"""A depth sensor's faults on the sensor sets: range noise of 2 mm at the turntable's
+0.5 m (8 mm at 1 m, growing with range squared), no depth where a surface is seen at more
+than 70 degrees, 5 % of the pixels lost in holes; and no normal<k>.png, so that the
+normals are computed from the noisy depth, as for a recording."""
 
 
 @dataclass(frozen=True)
 class BenchmarkConfig:
     """pairs: total pair scenes, split evenly over `ranges` ((min, max) degrees);
-    sequences: (views, step_deg, count) turntable sets; size: (width, height) px of every
-    rendering; weights: None = the default weights; methods: None = all."""
+    sequences: (views, step_deg, count) turntable sets; sensor_sequences: sets of the same
+    sequences (the same objects, light and seeds) seen with SENSOR's faults; size:
+    (width, height) px of every rendering; weights: None = the default weights;
+    methods: None = all."""
 
     out: Path = Path("data/benchmark")
     pairs: int = 240
     ranges: tuple[tuple[float, float], ...] = ((10.0, 30.0), (30.0, 60.0), (60.0, 100.0))
     sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 10), (4, 90.0, 10))
+    sensor_sequences: tuple[tuple[int, float, int], ...] = ()
     size: tuple[int, int] = (160, 128)
     seed: int = 0
     workers: int = 2
@@ -61,16 +73,20 @@ class BenchmarkConfig:
     methods: tuple[str, ...] | None = None
 
 
+SENSOR_TITLE = "Turntable sequences with sensor noise and holes: scanalign against the classical pipeline"
+
+
 @dataclass(frozen=True)
 class BenchmarkResult:
     """The evaluated pairs and sequences, the network alone on the sequences' steps
-    (empty without weights), and the seconds each part took."""
+    (empty without weights), the sensor sets' sequences, and the seconds each part took."""
 
     pairs: PairEvaluation
     sequences: tuple[SequenceEvaluation, ...]
     network_steps: tuple[NetworkStep, ...]
     seconds_pairs: float
     seconds_sequences: float
+    sensor_sequences: tuple[SequenceEvaluation, ...] = ()
 
 
 def pairs_per_range(config: BenchmarkConfig) -> int:
@@ -81,10 +97,12 @@ def pair_folders(config: BenchmarkConfig) -> list[Path]:
     return [config.out / f"pairs-{lo:g}-{hi:g}" for lo, hi in config.ranges]
 
 
-def sequence_folders(config: BenchmarkConfig) -> list[tuple[Path, int, float, int]]:
-    """(folder, views, step, index) of every sequence; index i picks test object i."""
-    return [(config.out / "sequences" / f"{views}x{step:g}-{i:02d}", views, step, i)
-            for views, step, count in config.sequences for i in range(count)]
+def sequence_folders(config: BenchmarkConfig, sensor: bool = False) -> list[tuple[Path, int, float, int]]:
+    """(folder, views, step, index) of every sequence (with `sensor`, of the sensor sets);
+    index i picks test object i."""
+    sets, tag = (config.sensor_sequences, "-sensor") if sensor else (config.sequences, "")
+    return [(config.out / "sequences" / f"{views}x{step:g}{tag}-{i:02d}", views, step, i)
+            for views, step, count in sets for i in range(count)]
 
 
 def render(config: BenchmarkConfig, progress=None) -> None:
@@ -95,24 +113,32 @@ def render(config: BenchmarkConfig, progress=None) -> None:
         # a seed per range: scene k of every range would otherwise draw the same light
         render_dataset(folder, "test", pairs_per_range(config), options, config.seed * 100 + i,
                        config.workers, resume=True, progress=progress)
-    for folder, views, step, i in sequence_folders(config):
-        seed = config.seed * 1000 + views * 100 + i
-        if folder.is_dir():
-            _check_sequence(folder, seed, config.size)
-        else:
+    for sensor in (False, True):
+        realism = SENSOR if sensor else Realism()
+        for folder, views, step, i in sequence_folders(config, sensor):
+            # A sensor sequence shares its seed, object and light with the clean one.
+            seed = config.seed * 1000 + views * 100 + i
+            if folder.is_dir():
+                _check_sequence(folder, seed, config.size, realism)
+                continue
             light = "inconsistent" if i % 2 == 0 else "consistent"
-            render_sequence(folder, views, step, i, light, config.size, seed=seed)
+            render_sequence(folder, views, step, i, light, config.size, seed=seed, realism=realism)
+            if sensor:  # normals from the noisy depth, as a recording gets them
+                for normals in folder.glob("normal*.png"):
+                    normals.unlink()
 
 
-def _check_sequence(folder: Path, seed: int, size: tuple[int, int]) -> None:
-    """InputError unless an existing sequence was rendered with this seed and size."""
+def _check_sequence(folder: Path, seed: int, size: tuple[int, int], realism: Realism) -> None:
+    """InputError unless an existing sequence was rendered with this seed, size and realism."""
     path = folder / "sequence.json"
     try:
         made = json.loads(path.read_text())
     except (OSError, ValueError):
         raise InputError(f"{path}: missing or unreadable; remove {folder} to render it again") from None
-    if made.get("seed") != seed or tuple(made.get("size", ())) != tuple(size):
-        raise InputError(f"{folder}: rendered with another seed or size; use another --out")
+    if (made.get("seed") != seed or tuple(made.get("size", ())) != tuple(size)
+            or made.get("realism", dataclasses.asdict(Realism())) != dataclasses.asdict(realism)):
+        raise InputError(f"{folder}: rendered with another seed, size or sensor realism; "
+                         "use another --out")
 
 
 def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
@@ -134,11 +160,18 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
                                            scanalign_stages=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
+    sensor = []
+    for i, (folder, *_) in enumerate(sequence_folders(config, sensor=True)):
+        sensor.append(evaluate_sequence(folder, config.weights, config.seed))
+        sensor.append(evaluate_sequence(folder, seed=config.seed, classical=True))
+        if progress:
+            progress("sensor sequences", i + 1, len(sequence_folders(config, sensor=True)), folder.name)
     seconds_sequences = time.perf_counter() - middle
     estimator, _ = load_network(config.weights)
     steps = [] if estimator is None else [
         step for folder, *_ in sequence_folders(config) for step in network_steps(folder, estimator)]
-    return BenchmarkResult(pairs, tuple(sequences), tuple(steps), middle - start, seconds_sequences)
+    return BenchmarkResult(pairs, tuple(sequences), tuple(steps), middle - start, seconds_sequences,
+                           tuple(sensor))
 
 
 def command_line(config: BenchmarkConfig) -> str:
@@ -147,6 +180,8 @@ def command_line(config: BenchmarkConfig) -> str:
             "--pairs", str(config.pairs),
             "--ranges", ",".join(f"{lo:g}-{hi:g}" for lo, hi in config.ranges),
             "--sequences", ",".join(f"{v}x{s:g}x{n}" for v, s, n in config.sequences),
+            *(["--sensor-sequences", ",".join(f"{v}x{s:g}x{n}" for v, s, n in config.sensor_sequences)]
+              if config.sensor_sequences else []),
             "--size", f"{config.size[0]}x{config.size[1]}", "--seed", str(config.seed)]
     if config.weights is not None:
         args += ["--weights", str(config.weights)]
@@ -167,6 +202,9 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
                    sequences_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
+    if result.sensor_sequences:
+        tables += [pipelines_table(result.sensor_sequences, title=SENSOR_TITLE),
+                   sequences_table(result.sensor_sequences, title=f"{SENSOR_TITLE} (align)")]
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
         "benchmark", result, config.seed, command=command_line(config), targets=targets))
@@ -197,6 +235,9 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
                         help="Angle ranges MIN-MAX (deg), comma-separated.")
     parser.add_argument("--sequences", type=_sequences, default=default.sequences,
                         help="Turntable sets VIEWSxSTEPxCOUNT, comma-separated ('' for none).")
+    parser.add_argument("--sensor-sequences", type=_sequences, default=default.sensor_sequences,
+                        help="The same turntable sets seen with a depth sensor's noise and holes "
+                             "and normals from the depth, VIEWSxSTEPxCOUNT (default none).")
     parser.add_argument("--size", type=lambda s: tuple(int(x) for x in s.split("x")),
                         default=default.size, help="Image size WIDTHxHEIGHT.")
     parser.add_argument("--seed", type=int, default=default.seed)
@@ -205,8 +246,8 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
     parser.add_argument("--methods", type=lambda s: tuple(s.split(",")), default=None,
                         help=f"Comma-separated, default all: {', '.join(METHOD_NAMES)}.")
     args = parser.parse_args(argv)
-    return BenchmarkConfig(args.out, args.pairs, args.ranges, args.sequences, args.size, args.seed,
-                           args.workers, args.weights, args.methods)
+    return BenchmarkConfig(args.out, args.pairs, args.ranges, args.sequences, args.sensor_sequences,
+                           args.size, args.seed, args.workers, args.weights, args.methods)
 
 
 def _print_progress(stage: str, done: int, total: int, status: str) -> None:

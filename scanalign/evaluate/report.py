@@ -144,7 +144,8 @@ def sequence_tables(evaluation: SequenceEvaluation) -> list[Table]:
     return [summary, pairs]
 
 
-def sequences_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
+def sequences_table(evaluations: Sequence[SequenceEvaluation],
+                    title: str = "Turntable sequences (align)") -> Table:
     """One row per sequence (for the benchmark)."""
     rows = []
     for e in evaluations:
@@ -159,7 +160,7 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
                      fmt(e.seconds, 1)))
     columns = ("sequence", "pipeline", "aligned", "loop", "ATE rot deg", "ATE trans %", "drift before deg",
                "drift after deg", "mesh median %", "mesh p90 %", "Chamfer %", "s")
-    return Table("Turntable sequences (align)", columns, tuple(rows),
+    return Table(title, columns, tuple(rows),
                  "% of the object size; drift: RRE of the last view's pose relative to view 0")
 
 
@@ -197,7 +198,8 @@ def _by_step_and_pipeline(evaluations: Sequence[SequenceEvaluation]):
     return sorted(groups.items(), key=lambda item: item[0])
 
 
-def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0) -> Table:
+def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float = 1.0,
+                    title: str = "Turntable sequences: scanalign against the classical pipeline") -> Table:
     """Per turntable step and pipeline (network or classical), over the sequences: views
     within `within_deg` of the ground truth, sequences with every view within it, the
     median view rotation error and the median time of `align`."""
@@ -211,7 +213,7 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
                      fmt(float(np.median([e.seconds for e in group])), 1)))
     columns = ("step deg", "pipeline", "sequences", f"views < {within_deg:g} deg",
                f"sequences all < {within_deg:g} deg", "median view error deg", "median s")
-    return Table("Turntable sequences: scanalign against the classical pipeline", columns, tuple(rows),
+    return Table(title, columns, tuple(rows),
                  "view error: orientation error of a view's world pose after aligning the world "
                  "frames; a view left unaligned counts as infinite")
 

@@ -54,16 +54,29 @@ def range_from_zdepth(zdepth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return (zdepth / rays[..., 2]).astype(np.float32)
 
 
+NOISE_SMOOTHING = ((0.15, 0), (0.3, 1))
+"""(noise ratio, averaging radius): below 0.15 (rendered depth, 0.02-0.11) single
+differences are kept, whose detail a window would blur (on 96x72 renders of detailed
+objects a 3x3 average raised the median error from under 4 to 4.3 degrees); below 0.3
+a 3x3 average; above, 5x5 (a depth sensor's 2 mm at 0.5 m at 160x128 is 0.4-0.5: single
+differences 16-18 degrees off the true normal (median), 3x3 5-6, 5x5 4, and on the
+rendered depth of the same views 2.3, 1.4 and 1.9)."""
+
+
 def normal_map(
-    vertices: np.ndarray, mask: np.ndarray, max_relative_jump: float = 0.05
+    vertices: np.ndarray, mask: np.ndarray, max_relative_jump: float = 0.05,
+    smoothing_radius: int | None = None,
 ) -> np.ndarray:
-    """Normals from a vertex map by central differences on the image grid.
+    """Normals from a vertex map by central differences on the image grid, averaged over
+    the (2 r + 1)^2 neighbourhood (r = smoothing_radius) on the same surface.
 
     A difference is used only when both neighbours are valid and their range differs
     from the centre by less than `max_relative_jump` of the centre's range, so depth
     discontinuities do not produce normals that straddle two surfaces; where the
-    central difference is rejected a one-sided one is tried. Normals are oriented
-    towards the camera (n . v < 0).
+    central difference is rejected a one-sided one is tried. The average takes the
+    neighbours within the same range limit; smoothing_radius None picks it from the
+    depth's noise (`depth_noise_ratio`, NOISE_SMOOTHING). Normals are oriented towards
+    the camera (n . v < 0).
 
     vertices: (H, W, 3); mask: (H, W) bool. Returns (H, W, 3) float32 unit vectors,
     zero where no normal could be computed.
@@ -78,7 +91,62 @@ def normal_map(
     n = np.where(ok[..., None], n / np.maximum(length, 1e-12), 0.0)
     flip = np.sum(n * v, axis=-1) > 0
     n[flip] *= -1
+    if smoothing_radius is None:
+        noise = depth_noise_ratio(v, mask, max_relative_jump)
+        smoothing_radius = next((r for limit, r in NOISE_SMOOTHING if noise < limit),
+                                NOISE_SMOOTHING[-1][1] + 1)
+    if smoothing_radius > 0:
+        n = _surface_average(n, ok, rng, smoothing_radius, max_relative_jump)
     return n.astype(np.float32)
+
+
+def depth_noise_ratio(vertices: np.ndarray, mask: np.ndarray,
+                      max_relative_jump: float = 0.05) -> float:
+    """The depth's noise in point spacings: a robust spread (1.4826 MAD) of the range's
+    second differences along rows and columns, each over its point spacing, divided by
+    sqrt(6) (what independent noise of std s gives a second difference); on a smooth
+    surface the true second difference is far below a spacing. 0 without three valid
+    pixels in a line."""
+    v = vertices.astype(np.float64)
+    rng = np.linalg.norm(v, axis=-1)
+    ratios = []
+    for axis in (0, 1):
+        inner = [slice(None)] * 2
+        inner[axis] = slice(1, -1)
+        before = [slice(None)] * 2
+        before[axis] = slice(None, -2)
+        after = [slice(None)] * 2
+        after[axis] = slice(2, None)
+        r0, r1, r2 = rng[tuple(before)], rng[tuple(inner)], rng[tuple(after)]
+        ok = mask[tuple(before)] & mask[tuple(inner)] & mask[tuple(after)]
+        ok &= np.abs(r2 - r0) < max_relative_jump * r1
+        spacing = np.linalg.norm(v[tuple(after)] - v[tuple(before)], axis=-1) / 2
+        ok &= spacing > 0
+        ratios.append((r0 - 2 * r1 + r2)[ok] / (np.sqrt(6.0) * spacing[ok]))
+    ratios = np.concatenate(ratios)
+    if ratios.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(ratios - np.median(ratios))))
+
+
+def _surface_average(n: np.ndarray, ok: np.ndarray, rng: np.ndarray, radius: int,
+                     max_relative_jump: float) -> np.ndarray:
+    """(H, W, 3) unit normals averaged over the neighbours within `radius` pixels whose
+    range is within max_relative_jump of the centre's; 0 where `ok` (H, W) is False.
+    In float32: the average of unit vectors needs no more."""
+    height, width = ok.shape
+    # An invalid neighbour gets an infinite range: it is never on the centre's surface.
+    padded_rng = np.pad(np.where(ok, rng, np.inf).astype(np.float32), radius, constant_values=np.inf)
+    padded_n = np.pad(n.astype(np.float32), ((radius, radius), (radius, radius), (0, 0)))
+    centre = rng.astype(np.float32)
+    limit = (max_relative_jump * centre).astype(np.float32)
+    total = np.zeros((height, width, 3), np.float32)
+    for dy in range(2 * radius + 1):
+        for dx in range(2 * radius + 1):
+            same = np.abs(padded_rng[dy:dy + height, dx:dx + width] - centre) < limit
+            total += padded_n[dy:dy + height, dx:dx + width] * same[..., None]
+    length = np.linalg.norm(total, axis=-1, keepdims=True)
+    return np.where((ok & (length[..., 0] > 1e-6))[..., None], total / np.maximum(length, 1e-6), 0.0)
 
 
 def _grid_derivative(v, rng, mask, axis, max_relative_jump):

@@ -10,8 +10,8 @@ from scanalign.evaluate.benchmark import BenchmarkConfig, command_line, main, pa
 
 def test_command_line_round_trips(tmp_path):
     config = BenchmarkConfig(out=tmp_path, pairs=8, ranges=((10.0, 20.0),),
-                             sequences=((4, 90.0, 1),), size=(64, 48), seed=3,
-                             methods=("icp",))
+                             sequences=((4, 90.0, 1),), sensor_sequences=((5, 72.0, 2),),
+                             size=(64, 48), seed=3, methods=("icp",))
     args = command_line(config).split()[3:]
     assert parse_args(args) == config
 
@@ -47,3 +47,22 @@ def errors(document) -> list:
     Open3D's threaded reductions move the last bits)."""
     return [math.inf if v is None else v for r in document["evaluation"]["pairs"]["records"]
             for o in r["outcomes"] for v in o["errors"].values()]
+
+
+def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--pairs", "1", "--ranges", "20-40", "--sequences", "4x90x1",
+            "--sensor-sequences", "4x90x1", "--size", "64x48", "--workers", "1", "--methods", "icp"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    clean, sensor = out / "sequences" / "4x90-00", out / "sequences" / "4x90-sensor-00"
+    made = {f: json.loads((f / "sequence.json").read_text()) for f in (clean, sensor)}
+    assert made[clean]["object"] == made[sensor]["object"] and made[clean]["seed"] == made[sensor]["seed"]
+    assert made[sensor]["realism"]["depth_noise"] > 0 and made[clean]["realism"]["depth_noise"] == 0
+    assert not list(sensor.glob("normal*.png")) and list(clean.glob("normal*.png"))
+    assert "Turntable sequences with sensor noise and holes" in printed and "| 4x90-sensor-00 |" in printed
+    document = json.loads((out / "results.json").read_text())
+    assert len(document["evaluation"]["sensor_sequences"]) == 2  # network and classical
+    # The issues' targets are the clean sequences' alone.
+    assert all("sensor" not in t["target"] for t in document["targets"])
+    assert "--sensor-sequences 4x90x1" in document["command"]

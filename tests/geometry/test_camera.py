@@ -1,6 +1,14 @@
 import numpy as np
 
-from scanalign.geometry.camera import normal_map, project, range_from_zdepth, vertex_map
+import pytest
+
+from scanalign.geometry.camera import (
+    depth_noise_ratio,
+    normal_map,
+    project,
+    range_from_zdepth,
+    vertex_map,
+)
 from tests.conftest import intrinsics, sphere_range
 
 
@@ -50,3 +58,43 @@ def test_normals_do_not_straddle_a_depth_discontinuity():
     depth = range_from_zdepth(z, K)
     normals = normal_map(vertex_map(depth, K), depth > 0)
     assert np.allclose(normals[1:-1, 1:-1, 2], -1.0, atol=1e-4)
+
+
+def _noisy_sphere(noise_spacings: float, seed: int = 0):
+    """(vertices, mask, true normals) of a sphere whose range has Gaussian noise of
+    `noise_spacings` point spacings."""
+    K = intrinsics(160, 128, focal=190)
+    centre = np.array([0.0, 0.0, 0.5])
+    depth = sphere_range(K, 128, 160, centre, 0.12)
+    mask = depth > 0
+    spacing = 0.5 / 190  # the range over the focal length: one pixel's footprint
+    noisy = depth + mask * np.random.default_rng(seed).normal(0, noise_spacings * spacing, depth.shape)
+    vertices = vertex_map(noisy.astype(np.float32), K)
+    truth = (vertex_map(depth, K) - centre) / 0.12
+    return vertices, mask, truth
+
+
+def _median_error_deg(normals, truth, mask) -> float:
+    rays_facing = mask & (truth[..., 2] < -0.5)  # away from the silhouette
+    cos = np.clip(np.sum(normals[rays_facing] * truth[rays_facing], axis=-1), -1, 1)
+    return float(np.median(np.degrees(np.arccos(cos))))
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.25, 0.5])
+def test_depth_noise_is_measured_in_point_spacings(noise):
+    vertices, mask, _ = _noisy_sphere(noise)
+    assert depth_noise_ratio(vertices, mask) == pytest.approx(noise, abs=0.05 + 0.15 * noise)
+
+
+def test_noisy_depth_gets_normals_averaged_over_its_surface():
+    vertices, mask, truth = _noisy_sphere(0.45)
+    single = _median_error_deg(normal_map(vertices, mask, smoothing_radius=0), truth, mask)
+    averaged = _median_error_deg(normal_map(vertices, mask), truth, mask)
+    assert single > 10.0
+    assert averaged < 0.4 * single
+
+
+def test_clean_depth_keeps_single_differences():
+    vertices, mask, _ = _noisy_sphere(0.0)
+    np.testing.assert_array_equal(normal_map(vertices, mask),
+                                  normal_map(vertices, mask, smoothing_radius=0))
