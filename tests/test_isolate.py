@@ -5,7 +5,13 @@ import numpy as np
 import pytest
 
 from scanalign.geometry.transforms import invert, make_transform, rotation_error_deg
-from scanalign.isolate import Isolation, isolate_view, isolate_views, plane_cut
+from scanalign.isolate import (
+    Isolation,
+    _without_specks,
+    isolate_view,
+    isolate_views,
+    support_cut,
+)
 from scanalign.pipeline import AlignOptions, align_sequence
 from tests.register.scenes import cached_turntable, in_a_room
 
@@ -42,7 +48,7 @@ class TestDepthWindow:
     def test_keeps_exactly_the_pixels_within_it(self, room):
         view = room[1][0]
         z = view.vertices()[..., 2]
-        kept = isolate_view(view, Isolation(near=3.0, far=4.0))
+        kept = isolate_view(view, Isolation(near=3.0, far=4.0)).view
         inside = view.mask & (z >= 3.0) & (z <= 4.0)
         np.testing.assert_array_equal(kept.mask, inside)
         np.testing.assert_array_equal(kept.depth[inside], view.depth[inside])
@@ -51,11 +57,12 @@ class TestDepthWindow:
 
     def test_an_open_side_is_no_bound(self, room):
         view = room[1][0]
-        np.testing.assert_array_equal(isolate_view(view, Isolation(near=0.0)).mask, view.mask)
+        np.testing.assert_array_equal(isolate_view(view, Isolation(near=0.0)).view.mask, view.mask)
 
     def test_nothing_asked_changes_nothing(self, room):
         views = room[1]
-        assert all(a is b for a, b in zip(isolate_views(views, Isolation()), views, strict=True))
+        kept, notes = isolate_views(views, Isolation())
+        assert all(a is b for a, b in zip(kept, views, strict=True)) and not notes
 
     @pytest.mark.parametrize("near, far", [(2.0, 1.0), (1.0, 1.0), (-1.0, None), (None, float("nan"))])
     def test_refuses_a_window_that_is_not_one(self, near, far):
@@ -78,7 +85,8 @@ def scene():
 class TestPlaneCut:
     def test_removes_the_support_and_what_lies_beyond_it(self, scene):
         floor, ball, beneath = scene
-        cut = plane_cut(np.vstack([floor, ball, beneath]), 0.03, np.random.default_rng(0), 0.1)
+        cut, planes = support_cut(np.vstack([floor, ball, beneath]), 0.03, np.random.default_rng(0), 0.1)
+        assert planes == 1
         n_floor, n_ball = len(floor), len(ball)
         assert cut[:n_floor].mean() > 0.99
         assert cut[n_floor:n_floor + n_ball].mean() < 0.02  # the ball's foot touches the floor
@@ -86,18 +94,56 @@ class TestPlaneCut:
 
     def test_the_same_seed_cuts_the_same_points(self, scene):
         points = np.vstack(scene)
-        a, b = (plane_cut(points, 0.03, np.random.default_rng(5), 0.1) for _ in range(2))
+        a, b = (support_cut(points, 0.03, np.random.default_rng(5), 0.1)[0] for _ in range(2))
         np.testing.assert_array_equal(a, b)
 
     def test_no_plane_big_enough_cuts_nothing(self, scene):
         _, ball, _ = scene
-        assert not plane_cut(ball, 0.03, np.random.default_rng(0), 0.1).any()
+        cut, planes = support_cut(ball, 0.03, np.random.default_rng(0), 0.1)
+        assert not cut.any() and planes == 0
+
+
+    def test_a_table_with_the_floor_beyond_it_is_removed_after_the_floor(self):
+        # The floor past the table's edge lies beyond the table: the table is a support
+        # only once the floor is gone.
+        rng = np.random.default_rng(4)
+        table = np.column_stack([rng.uniform(-1, 1, 5000), np.full(5000, 1.0), rng.uniform(2, 4, 5000)])
+        floor = np.column_stack([rng.uniform(-2, 2, 4000), np.full(4000, 1.8), rng.uniform(4.5, 7, 4000)])
+        for plane in (table, floor):
+            plane[:, 1] += rng.normal(0, 0.01, len(plane))  # half the threshold
+        ball = rng.normal(size=(1500, 3))
+        ball = ball / np.linalg.norm(ball, axis=1, keepdims=True) * 0.4 + [0.0, 0.6, 3.0]
+        cut, planes = support_cut(np.vstack([table, floor, ball]), 0.02, np.random.default_rng(0), 0.1)
+        assert planes == 2
+        assert cut[:9000].mean() > 0.999  # not a speck of either left to stretch the crop
+        assert cut[9000:].mean() < 0.05
+
+    def test_the_rim_of_a_rounded_object_is_no_support(self, scene):
+        _, ball, _ = scene
+        front = ball[ball[:, 2] < 5.0]  # the side a camera at the origin sees
+        cut, planes = support_cut(front, 0.03, np.random.default_rng(0), 0.1)
+        assert planes == 0 and not cut.any()
+
+
+class TestNotes:
+    def test_specks_apart_from_the_object_are_dropped(self):
+        keep = np.zeros((40, 40), bool)
+        keep[5:30, 5:30] = True
+        keep[35, 35:37] = True
+        cleaned = _without_specks(keep)
+        assert cleaned[5:30, 5:30].all() and not cleaned[35, 35:37].any()
+
+    def test_a_window_that_removes_nothing_and_a_view_without_a_plane_are_named(self, room):
+        views, _ = room
+        _, notes = isolate_views(views[:2], Isolation(far=100.0, remove_plane=True))
+        assert any("removed no pixel of any view" in n for n in notes)
+        assert any("found no plane under the object in view(s) 0, 1" in n for n in notes)
 
 
 class TestRoom:
     def test_the_room_is_cut_away_and_the_object_kept(self, room):
         views, in_room = room
-        for view, seen, isolated in zip(views, in_room, isolate_views(in_room, ROOM_WINDOW),
+        for view, seen, isolated in zip(views, in_room, isolate_views(in_room, ROOM_WINDOW)[0],
                                         strict=True):
             assert seen.mask.all() and not view.mask.all()  # the room fills the image
             assert _iou(isolated.mask, view.mask) > 0.98
@@ -107,7 +153,7 @@ class TestRoom:
         classical = AlignOptions(gt_world=False)
         alone = _view_errors_deg(align_sequence(views, classical, lambda v0, v1: []), views)
         isolated = _view_errors_deg(
-            align_sequence(isolate_views(in_room, ROOM_WINDOW), classical, lambda v0, v1: []), views)
+            align_sequence(isolate_views(in_room, ROOM_WINDOW)[0], classical, lambda v0, v1: []), views)
         as_seen = _view_errors_deg(align_sequence(in_room, classical, lambda v0, v1: []), views)
         np.testing.assert_allclose(isolated, alone, atol=0.02)
         # The room, which stands still while the object turns, holds the views back.

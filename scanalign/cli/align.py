@@ -25,12 +25,12 @@ from scanalign.cli.common import (
     TurntableOption,
     check_depth_scale,
     console,
-    err_console,
     handle_errors,
     make_progress,
     parse_isolation,
     print_table,
     use_threads,
+    warn,
 )
 from scanalign.errors import InputError
 
@@ -94,9 +94,10 @@ def align_command(
                     "pose graph": (pose_graph, ".json"), "preview": (preview, ".png")})
     check_outputs(outputs, input_files(scans))
     started = time.monotonic()
-    views, depth_files = _load(scans, depth_scale, isolation)
-    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files,
-                " within --depth-range / beside the plane" if isolation.active else "")
+    views, depth_files, notes = _load(scans, depth_scale, isolation)
+    for note in notes:
+        warn(note)
+    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files, _kept(isolation))
     estimator, weights_used = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
@@ -112,13 +113,22 @@ def align_command(
 
 
 def _load(scans: Path, depth_scale: float, isolation):
-    """(views, the depth file of each view, for messages), each view kept to `isolation`."""
+    """(views, the depth file of each view, for messages, the reader's notes), each view
+    kept to `isolation`."""
     from scanalign.io.rgbd import depth_frames, is_rgbd_recording, read_scans
 
     sequence = read_scans(scans, depth_scale, isolation)
     if is_rgbd_recording(scans):
-        return sequence.views, depth_frames(scans)
-    return sequence.views, [scans / f"depth{k}.png" for k in sequence.view_ids]
+        return sequence.views, depth_frames(scans), sequence.notes
+    return sequence.views, [scans / f"depth{k}.png" for k in sequence.view_ids], sequence.notes
+
+
+def _kept(isolation) -> str:
+    """Which pixels a view's count is of, for check_views' message."""
+    kept = [what for what, on in ((" within --depth-range", isolation.windowed),
+                                  (" beside the planes --remove-plane removed", isolation.remove_plane))
+            if on]
+    return " and".join(kept)
 
 
 def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
@@ -168,5 +178,5 @@ def _summary(result, seconds: float, outputs) -> None:
                   f"graph {t.graph:.2f} s, joint {t.joint:.2f} s, fuse {t.fuse:.2f} s; "
                   f"total {seconds:.2f} s")
     for warning in result.warnings:
-        err_console.print(f"[yellow]warning:[/] {warning}")
+        warn(warning)
     console.print(f"wrote {', '.join(str(p) for p in outputs.paths())}")

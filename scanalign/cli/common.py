@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -49,8 +50,16 @@ EXIT_BAD_INPUT = 2
 
 def fail(message: str) -> None:
     """Print one line to stderr and exit with code 2."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True,
+                      emoji=False)
     raise typer.Exit(EXIT_BAD_INPUT)
+
+
+def warn(message: str, target: Console | None = None) -> None:
+    """Print one warning line (to stderr unless `target`), the message as it is: no
+    markup or emoji codes read into a path or a value such as 'a:100:b'."""
+    (target or err_console).print(f"[yellow]warning:[/] {escape(message)}", highlight=False,
+                                  soft_wrap=True, emoji=False)
 
 
 def handle_errors(command: Callable) -> Callable:

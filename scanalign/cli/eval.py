@@ -21,12 +21,12 @@ from scanalign.cli.common import (
     TurntableOption,
     check_depth_scale,
     console,
-    err_console,
     handle_errors,
     make_progress,
     parse_isolation,
     print_table,
     use_threads,
+    warn,
 )
 from scanalign.errors import InputError
 
@@ -90,7 +90,7 @@ def eval_command(
     for table in tables(evaluation):
         print_table(table.title, table.columns, table.rows, table.note)
     for warning in evaluation.warnings:
-        err_console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+        warn(warning)
     write_outputs(evaluation, seed, json_path, markdown, plot)
     for label, target in (("JSON", json_path), ("markdown", markdown), ("plot", plot)):
         if target is not None:

@@ -15,6 +15,7 @@ from scanalign.cli.common import (
     console,
     handle_errors,
     parse_isolation,
+    warn,
 )
 from scanalign.io.describe import PathSummary, depth_span, describe
 
@@ -31,13 +32,16 @@ def info_command(
     """Describe views, resolution, valid pixels, depth range, where the normals come from
     and what ground truth is there; with --depth-range / --remove-plane, of what align
     would keep of each view."""
-    summary = describe(path, check_depth_scale(path, depth_scale),
-                       parse_isolation(depth_range, remove_plane))
+    isolation = parse_isolation(depth_range, remove_plane)
+    summary = describe(path, check_depth_scale(path, depth_scale), isolation)
     console.print(f"[bold]{summary.path}[/]: {summary.kind}")
     if summary.kind == "dataset":
         _print_dataset(summary)
     if summary.views:
         _print_views(summary)
+        if isolation.windowed:
+            console.print("  depth: distance along each pixel's ray; --depth-range cuts the "
+                          "camera z (the depth an RGB-D sensor stores)", highlight=False)
         _print_align_problems(summary)
 
 
@@ -84,11 +88,12 @@ def _print_align_problems(summary: PathSummary) -> None:
     from scanalign.pipeline import AlignOptions
 
     least = AlignOptions.min_valid_pixels
-    problems = [f"{summary.path / f'depth{v.view_id}.png'}: only {v.valid_pixels} valid depth "
-                f"pixels, align needs at least {least}" for v in summary.views if v.valid_pixels < least]
+    problems = [*summary.notes]
+    problems += [f"{summary.path / f'depth{v.view_id}.png'}: only {v.valid_pixels} valid depth "
+                 f"pixels, align needs at least {least}" for v in summary.views if v.valid_pixels < least]
     if summary.kind == "sequence" and len(summary.views) < 2:
         problems.insert(0, f"{summary.path}: holds {len(summary.views)} view(s), align needs at least 2")
     if summary.mesh_problem is not None:
         problems.append(f"{summary.mesh_problem}; eval --gt would refuse it")
     for problem in problems:
-        console.print(f"[yellow]warning:[/] {problem}", highlight=False, soft_wrap=True)
+        warn(problem, console)

@@ -172,8 +172,10 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         result = align_sequence(sequence.views, options, hypotheses, progress)
     except RegistrationError as err:
         # A sequence that does not align is a measured failure, not the end of a benchmark.
-        return failed_alignment(sequence, name, time.perf_counter() - started, warnings + (str(err),))
-    return measure_alignment(sequence, result, name, seed, warnings + result.warnings, mesh)
+        return failed_alignment(sequence, name, time.perf_counter() - started,
+                                sequence.notes + warnings + (str(err),))
+    return measure_alignment(sequence, result, name, seed,
+                             sequence.notes + warnings + result.warnings, mesh)
 
 
 def _classical_name(options: AlignOptions) -> str:
@@ -235,15 +237,17 @@ def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
     format) against the ground truth of the sequence in `folder`, without aligning
     again: the figures of `evaluate_sequence` but the chained odometry's and the time,
     which a report does not hold; the mesh figures on the views fused at its poses (the
-    default fusion of `align`), of what `isolation` keeps of each view.
+    default fusion of `align`), of what the report's alignment kept of each view (its
+    provenance's --depth-range and --remove-plane; `isolation`, when given, must be those).
 
     Raises InputError for an unreadable report, one of another number of views, and what
     evaluate_sequence refuses.
     """
+    report = read_pose_report(poses_path)
+    isolation = _report_isolation(report, isolation, Path(poses_path))
     sequence = read_scans(Path(folder), depth_scale, isolation)
     check_sequence_ground_truth(sequence)
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
-    report = read_pose_report(poses_path)
     _check_report_fits(report, len(sequence.views), Path(poses_path), Path(folder))
     poses = report.T_world_from_view
     aligned = sorted(poses)
@@ -254,6 +258,25 @@ def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
                     loop_closed=loop_is_closed(report.pairs, aligned),
                     estimator=f"poses file ({poses_path})", seconds=math.nan, seed=seed,
                     warnings=(), mesh=mesh)
+
+
+def _report_isolation(report: PoseReport, given: Isolation | None, path: Path) -> Isolation:
+    """What of the views to keep for scoring a report: what its alignment kept (its
+    provenance), unless `given` says otherwise, which is refused: the object's size and
+    the fused cloud would be of other points than those aligned."""
+    near, far = report.depth_range or (None, None)
+    recorded = Isolation(near, far, report.remove_plane)
+    if given is not None and given.active and given != recorded:
+        raise InputError(f"{path}: aligned with --depth-range {_window_text(recorded)} and "
+                         f"{'' if recorded.remove_plane else 'no '}--remove-plane; give the same "
+                         "or neither")
+    return recorded
+
+
+def _window_text(isolation: Isolation) -> str:
+    if not isolation.windowed:
+        return "(none)"
+    return ":".join("" if x is None else f"{x:g}" for x in (isolation.near, isolation.far))
 
 
 def _check_report_fits(report: PoseReport, n_views: int, path: Path, folder: Path) -> None:

@@ -7,8 +7,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-import numpy as np
-
 from scanalign.errors import InputError
 from scanalign.io.dataset import SPLITS, is_dataset, list_scenes, read_manifest
 from scanalign.io.pairs import read_pair
@@ -50,6 +48,8 @@ class PathSummary:
     """A dataset's views are those of this scene, its first (the others are not read)."""
     mesh_problem: str | None = None
     """Why a sequence's object.ply cannot be read (align does not need it, eval does)."""
+    notes: tuple[str, ...] = ()
+    """What reading the views had to say (an isolation that removed nothing)."""
 
     @property
     def has_ground_truth_poses(self) -> bool:
@@ -80,8 +80,9 @@ def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
     if path.is_dir() and is_dataset(path):
         return _describe_dataset(path)
     if path.is_dir() and is_rgbd_recording(path):
-        views = read_scans(path, depth_scale, isolation).views
-        return PathSummary(path, "rgbd", [summarise_view(i, v) for i, v in enumerate(views)])
+        recording = read_scans(path, depth_scale, isolation)
+        return PathSummary(path, "rgbd", [summarise_view(i, v) for i, v in enumerate(recording.views)],
+                           notes=recording.notes)
     if (path / "flow0.png").is_file():
         pair = read_pair(path)
         return PathSummary(path, "pair", [summarise_view(0, pair.view0, path),
@@ -97,7 +98,8 @@ def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
             problem = str(err)
     views = [summarise_view(k, v, path) for k, v in zip(seq.view_ids, seq.views)]
     return PathSummary(path, "sequence", views,
-                       has_mesh=seq.mesh_path is not None and problem is None, mesh_problem=problem)
+                       has_mesh=seq.mesh_path is not None and problem is None, mesh_problem=problem,
+                       notes=seq.notes)
 
 
 def _describe_dataset(path: Path) -> PathSummary:
@@ -115,5 +117,7 @@ def _describe_dataset(path: Path) -> PathSummary:
 
 
 def depth_span(summary: PathSummary) -> tuple[float, float]:
-    return (float(np.min([v.depth_min for v in summary.views])),
-            float(np.max([v.depth_max for v in summary.views])))
+    """(least, greatest) depth over the views, of those with valid pixels (NaN: none)."""
+    lows = [v.depth_min for v in summary.views if v.valid_pixels]
+    highs = [v.depth_max for v in summary.views if v.valid_pixels]
+    return (min(lows), max(highs)) if lows else (math.nan, math.nan)

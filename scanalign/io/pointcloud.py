@@ -94,12 +94,15 @@ class ReportedPair:
 @dataclasses.dataclass(frozen=True)
 class PoseReport:
     """A poses report read back: T_world_from_view (4, 4) of every aligned view, the
-    number of views it covers, its world, and its pairs."""
+    number of views it covers, its world, its pairs, and what of the views it kept
+    (its provenance's depth window (near, far) or None, and plane removal)."""
 
     T_world_from_view: dict[int, np.ndarray]
     n_views: int
     world: str
     pairs: tuple[ReportedPair, ...]
+    depth_range: tuple[float | None, float | None] | None = None
+    remove_plane: bool = False
 
 
 def read_pose_report(path: Path) -> PoseReport:
@@ -113,7 +116,11 @@ def read_pose_report(path: Path) -> PoseReport:
                                    bool(p["registered"]), bool(p["pruned"]),
                                    _matrix(p["T_target_from_source"]))
                       for p in report.get("pairs", []))
-        return PoseReport(poses, len(report["views"]), str(report.get("world", "unknown")), pairs)
+        made = report.get("provenance", {})
+        window = made.get("depth_range")
+        depth_range = None if window is None else tuple(None if x is None else float(x) for x in window)
+        return PoseReport(poses, len(report["views"]), str(report.get("world", "unknown")), pairs,
+                          depth_range, bool(made.get("remove_plane", False)))
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
         raise InputError(f"{path}: not a readable poses report ({err})") from None
 

@@ -13,12 +13,14 @@ from scanalign.scan import View
 
 @dataclass
 class Sequence:
-    """Views in numeric order; `view_ids` are their numbers in the folder."""
+    """Views in numeric order; `view_ids` are their numbers in the folder; notes: what
+    the reader has to say about them (an isolation that removed nothing)."""
 
     views: list[View]
     view_ids: list[int]
     folder: Path | None = None
     mesh_path: Path | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def has_ground_truth(self) -> bool:

@@ -264,6 +264,7 @@ def test_depth_range_and_remove_plane_cut_away_the_room(room_sequence, tmp_path)
 
 
 @pytest.mark.parametrize("value, problem", [("0.8:0.3", "near 0.8 must be below far 0.3"),
+                                            ("200:100", "near 200.0 must be below far 100.0"),
                                             ("0.5", "not NEAR:FAR"), (":", "not NEAR:FAR"),
                                             ("a:1", "could not convert"),
                                             ("-1:2", "near -1.0: must be a distance of 0 or more")])

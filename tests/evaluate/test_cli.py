@@ -272,3 +272,15 @@ def test_the_room_around_a_scan_is_cut_away_as_for_align(pair_dataset, tmp_path)
     assert ate["isolated"] < 0.5 * ate["as seen"], ate
     result = run(pair_dataset, "--gt", "--depth-range", ":5")
     assert result.exit_code == 2 and "apply to sequences and recordings" in result.output, result.output
+    # A poses report is scored on the views as its alignment kept them.
+    report = tmp_path / "poses.json"
+    aligned = runner.invoke(app, ["align", str(room), "-o", str(tmp_path / "c.ply"), "--pose", "none",
+                                  "--poses", str(report), "--depth-range", ":5", "--remove-plane"])
+    assert aligned.exit_code == 0, aligned.output
+    result = run(room, "--gt", "--poses", report, "--json", tmp_path / "scored.json")
+    assert result.exit_code == 0, result.output
+    scored = json.loads((tmp_path / "scored.json").read_text())["evaluation"]
+    isolated = json.loads((tmp_path / "isolated.json").read_text())["evaluation"]
+    assert scored["object_size"] == isolated["object_size"]
+    result = run(room, "--gt", "--poses", report, "--depth-range", ":4")
+    assert result.exit_code == 2 and "aligned with --depth-range :5 and --remove-plane" in result.output
