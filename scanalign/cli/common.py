@@ -140,9 +140,9 @@ THREADS_HELP = ("Threads of the network (0: one per core). On a machine where ot
 DEPTH_RANGE_HELP = ("Keep only what lies NEAR to FAR from the camera (camera z; metres for RGB-D "
                     "recordings, else the depth's units; either may be left out, as in :0.9): "
                     "cuts away the room behind a real scan's object.")
-REMOVE_PLANE_HELP = ("Remove the table the object stands on (the largest plane with the object on "
-                     "the camera's side) and whatever lies beyond it; with --depth-range, which "
-                     "cuts the walls and floor first.")
+REMOVE_PLANE_HELP = ("Remove the table the object stands on and whatever lies beyond it (flat "
+                     "planes with few points beyond them: the floor past the table's edge, then "
+                     "the table); with --depth-range, which cuts the walls first.")
 
 # Options `align` and `eval` share (eval applies them to sequences).
 PoseOption = Annotated[PoseChoice, typer.Option(help=POSE_HELP)]
