@@ -55,12 +55,19 @@ def range_from_zdepth(zdepth: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 NOISE_SMOOTHING = ((0.15, 0), (0.3, 1))
-"""(noise ratio, averaging radius): below 0.15 (rendered depth, 0.02-0.11) single
+"""(noise ratio, averaging radius): below 0.15 (rendered depth at 96x72 and more,
+0.04-0.14; depth in millimetres at 0.5 m and 640x480 is 0.34-0.40) single
 differences are kept, whose detail a window would blur (on 96x72 renders of detailed
 objects a 3x3 average raised the median error from under 4 to 4.3 degrees); below 0.3
 a 3x3 average; above, 5x5 (a depth sensor's 2 mm at 0.5 m at 160x128 is 0.4-0.5: single
 differences 16-18 degrees off the true normal (median), 3x3 5-6, 5x5 4, and on the
 rendered depth of the same views 2.3, 1.4 and 1.9)."""
+
+
+TRIMMED_RMS_OF_NORMAL = 0.79
+"""The RMS of the smallest 90 % of |x| for x ~ N(0, 1)."""
+NOISE_SAMPLES = 20_000
+"""Second differences `depth_noise_ratio` takes about this many of (it thins the grid)."""
 
 
 def normal_map(
@@ -102,31 +109,36 @@ def normal_map(
 
 def depth_noise_ratio(vertices: np.ndarray, mask: np.ndarray,
                       max_relative_jump: float = 0.05) -> float:
-    """The depth's noise in point spacings: a robust spread (1.4826 MAD) of the range's
-    second differences along rows and columns, each over its point spacing, divided by
-    sqrt(6) (what independent noise of std s gives a second difference); on a smooth
-    surface the true second difference is far below a spacing. 0 without three valid
-    pixels in a line."""
-    v = vertices.astype(np.float64)
-    rng = np.linalg.norm(v, axis=-1)
+    """The depth's noise in point spacings: a robust spread of the range's second
+    differences along rows and columns, each over its point spacing, divided by sqrt(6)
+    (what independent noise of std s gives a second difference); on a smooth surface the
+    true second difference is far below a spacing. The spread is the RMS of the smallest
+    90 % over 0.79 (the std of a normal distribution); not a median, which depth
+    quantised in millimetres makes 0 (most second differences are exactly 0 there).
+    0 without three valid pixels in a line. Of large views, every k-th row (and column)
+    is enough."""
+    lines = max(1, round(float(np.sqrt(mask.sum() / NOISE_SAMPLES))))
     ratios = []
     for axis in (0, 1):
-        inner = [slice(None)] * 2
-        inner[axis] = slice(1, -1)
-        before = [slice(None)] * 2
-        before[axis] = slice(None, -2)
-        after = [slice(None)] * 2
-        after[axis] = slice(2, None)
+        # Differences along `axis`, on every `lines`-th line across it.
+        across = [slice(None)] * 2
+        across[1 - axis] = slice(None, None, lines)
+        v = vertices[tuple(across)].astype(np.float64)
+        valid = mask[tuple(across)]
+        rng = np.linalg.norm(v, axis=-1)
+        inner, before, after = ([slice(None)] * 2 for _ in range(3))
+        inner[axis], before[axis], after[axis] = slice(1, -1), slice(None, -2), slice(2, None)
         r0, r1, r2 = rng[tuple(before)], rng[tuple(inner)], rng[tuple(after)]
-        ok = mask[tuple(before)] & mask[tuple(inner)] & mask[tuple(after)]
+        ok = valid[tuple(before)] & valid[tuple(inner)] & valid[tuple(after)]
         ok &= np.abs(r2 - r0) < max_relative_jump * r1
         spacing = np.linalg.norm(v[tuple(after)] - v[tuple(before)], axis=-1) / 2
         ok &= spacing > 0
         ratios.append((r0 - 2 * r1 + r2)[ok] / (np.sqrt(6.0) * spacing[ok]))
-    ratios = np.concatenate(ratios)
+    ratios = np.sort(np.abs(np.concatenate(ratios)))
     if ratios.size == 0:
         return 0.0
-    return float(1.4826 * np.median(np.abs(ratios - np.median(ratios))))
+    kept = ratios[:max(1, int(0.9 * ratios.size))]
+    return float(np.sqrt(np.mean(kept**2)) / TRIMMED_RMS_OF_NORMAL)
 
 
 def _surface_average(n: np.ndarray, ok: np.ndarray, rng: np.ndarray, radius: int,
