@@ -120,10 +120,12 @@ def render(config: BenchmarkConfig, progress=None) -> None:
             seed = config.seed * 1000 + views * 100 + i
             if folder.is_dir():
                 _check_sequence(folder, seed, config.size, realism)
-                continue
-            light = "inconsistent" if i % 2 == 0 else "consistent"
-            render_sequence(folder, views, step, i, light, config.size, seed=seed, realism=realism)
-            if sensor:  # normals from the noisy depth, as a recording gets them
+            else:
+                light = "inconsistent" if i % 2 == 0 else "consistent"
+                render_sequence(folder, views, step, i, light, config.size, seed=seed,
+                                realism=realism)
+            if sensor:  # normals from the noisy depth, as a recording gets them (again,
+                # should a run have stopped between the rendering and this)
                 for normals in folder.glob("normal*.png"):
                     normals.unlink()
 

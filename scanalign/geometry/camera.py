@@ -55,15 +55,19 @@ def range_from_zdepth(zdepth: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 NOISE_SMOOTHING = ((0.15, 0), (0.3, 1))
-"""(noise ratio, averaging radius): below 0.15 (rendered depth at 96x72 and more,
-0.04-0.14; depth in millimetres at 0.5 m and 640x480 is 0.34-0.40) single
-differences are kept, whose detail a window would blur (on 96x72 renders of detailed
-objects a 3x3 average raised the median error from under 4 to 4.3 degrees); below 0.3
-a 3x3 average; above, 5x5 (a depth sensor's 2 mm at 0.5 m at 160x128 is 0.4-0.5: single
-differences 16-18 degrees off the true normal (median), 3x3 5-6, 5x5 4, and on the
+"""(noise ratio, averaging radius): below 0.15 single differences are kept, whose detail
+a window would blur (rendered depth measures 0.02-0.08 from 64x48 up); below 0.3 a
+3x3 average; above, 5x5 (depth in millimetres at 0.5 m and 640x480 measures 0.32-0.39,
+a depth sensor's 2 mm at 0.5 m at 160x128 0.40-0.50: there single differences are
+16-18 degrees off the true normal (median), 3x3 averages 5-6, 5x5 4, and on the
 rendered depth of the same views 2.3, 1.4 and 1.9)."""
 
 
+FAR_AWAY = -1e30
+SAME_SURFACE_DEG = 60.0
+"""A neighbour whose own normal turns further from the centre's lies on another surface
+(the other face of a crease). Tighter would drop noisy neighbours: at 45 degrees the
+sensor's normals were 5.3 degrees off (median) instead of 4.5."""
 TRIMMED_RMS_OF_NORMAL = 0.79
 """The RMS of the smallest 90 % of |x| for x ~ N(0, 1)."""
 NOISE_SAMPLES = 20_000
@@ -109,13 +113,14 @@ def normal_map(
 
 def depth_noise_ratio(vertices: np.ndarray, mask: np.ndarray,
                       max_relative_jump: float = 0.05) -> float:
-    """The depth's noise in point spacings: a robust spread of the range's second
-    differences along rows and columns, each over its point spacing, divided by sqrt(6)
-    (what independent noise of std s gives a second difference); on a smooth surface the
-    true second difference is far below a spacing. The spread is the RMS of the smallest
-    90 % over 0.79 (the std of a normal distribution); not a median, which depth
-    quantised in millimetres makes 0 (most second differences are exactly 0 there).
-    0 without three valid pixels in a line. Of large views, every k-th row (and column)
+    """The depth's noise in point spacings: a robust spread of the range's fourth
+    differences (1, -4, 6, -4, 1) along rows and columns, each over its point spacing,
+    divided by sqrt(70) (what independent noise of std s gives one); a fourth difference
+    cancels a surface's curvature, which a second difference of a small rendered object
+    mistakes for noise (0.24 on a sphere 4 pixels in radius). The spread is the RMS of
+    the smallest 90 % over 0.79 (the std of a normal distribution); not a median, which
+    depth quantised in millimetres makes 0 (most differences are exactly 0 there).
+    0 without five valid pixels in a line. Of large views, every k-th row (and column)
     is enough."""
     lines = max(1, round(float(np.sqrt(mask.sum() / NOISE_SAMPLES))))
     ratios = []
@@ -126,39 +131,62 @@ def depth_noise_ratio(vertices: np.ndarray, mask: np.ndarray,
         v = vertices[tuple(across)].astype(np.float64)
         valid = mask[tuple(across)]
         rng = np.linalg.norm(v, axis=-1)
-        inner, before, after = ([slice(None)] * 2 for _ in range(3))
-        inner[axis], before[axis], after[axis] = slice(1, -1), slice(None, -2), slice(2, None)
-        r0, r1, r2 = rng[tuple(before)], rng[tuple(inner)], rng[tuple(after)]
-        ok = valid[tuple(before)] & valid[tuple(inner)] & valid[tuple(after)]
-        ok &= np.abs(r2 - r0) < max_relative_jump * r1
-        spacing = np.linalg.norm(v[tuple(after)] - v[tuple(before)], axis=-1) / 2
+        if rng.shape[axis] < 5:
+            continue
+        r = [_tap(rng, axis, k) for k in range(5)]
+        ok = np.logical_and.reduce([_tap(valid, axis, k) for k in range(5)])
+        ok &= np.abs(r[4] - r[0]) < max_relative_jump * r[2]
+        spacing = np.linalg.norm(_tap(v, axis, 3) - _tap(v, axis, 1), axis=-1) / 2
         ok &= spacing > 0
-        ratios.append((r0 - 2 * r1 + r2)[ok] / (np.sqrt(6.0) * spacing[ok]))
-    ratios = np.sort(np.abs(np.concatenate(ratios)))
+        fourth = r[0] - 4 * r[1] + 6 * r[2] - 4 * r[3] + r[4]
+        ratios.append(fourth[ok] / (np.sqrt(70.0) * spacing[ok]))
+    ratios = np.sort(np.abs(np.concatenate(ratios))) if ratios else np.zeros(0)
     if ratios.size == 0:
         return 0.0
     kept = ratios[:max(1, int(0.9 * ratios.size))]
     return float(np.sqrt(np.mean(kept**2)) / TRIMMED_RMS_OF_NORMAL)
 
 
+def _tap(a: np.ndarray, axis: int, k: int) -> np.ndarray:
+    """Tap k (0..4) of a 5-tap difference along `axis` of a (H, W, ...) map: a[k : n - 4 + k]."""
+    index = [slice(None)] * a.ndim
+    index[axis] = slice(k, a.shape[axis] - 4 + k)
+    return a[tuple(index)]
+
+
 def _surface_average(n: np.ndarray, ok: np.ndarray, rng: np.ndarray, radius: int,
                      max_relative_jump: float) -> np.ndarray:
-    """(H, W, 3) unit normals averaged over the neighbours within `radius` pixels whose
-    range is within max_relative_jump of the centre's; 0 where `ok` (H, W) is False.
-    In float32: the average of unit vectors needs no more."""
-    height, width = ok.shape
-    # An invalid neighbour gets an infinite range: it is never on the centre's surface.
-    padded_rng = np.pad(np.where(ok, rng, np.inf).astype(np.float32), radius, constant_values=np.inf)
-    padded_n = np.pad(n.astype(np.float32), ((radius, radius), (radius, radius), (0, 0)))
-    centre = rng.astype(np.float32)
-    limit = (max_relative_jump * centre).astype(np.float32)
-    total = np.zeros((height, width, 3), np.float32)
-    for dy in range(2 * radius + 1):
-        for dx in range(2 * radius + 1):
-            same = np.abs(padded_rng[dy:dy + height, dx:dx + width] - centre) < limit
-            total += padded_n[dy:dy + height, dx:dx + width] * same[..., None]
-    length = np.linalg.norm(total, axis=-1, keepdims=True)
-    return np.where((ok & (length[..., 0] > 1e-6))[..., None], total / np.maximum(length, 1e-6), 0.0)
+    """(H, W, 3) unit normals averaged over a (2 radius + 1)^2 window, along rows and then
+    columns, over the neighbours on the centre's surface: their range within
+    max_relative_jump of the centre's and their normal within SAME_SURFACE_DEG of the
+    centre's (the other face of a crease is another surface; a plate less than
+    max_relative_jump in front of a wall is one surface with it, for the differences
+    too); 0 where `ok` (H, W) is False. In float32: the average of unit vectors needs
+    no more."""
+    centre = n.astype(np.float32)
+    near = (max_relative_jump * rng).astype(np.float32)
+    # An invalid neighbour gets a range no surface has: it is never on the centre's.
+    ranges = np.where(ok, rng, FAR_AWAY).astype(np.float32)
+    cos_limit = np.float32(np.cos(np.radians(SAME_SURFACE_DEG)))
+    smoothed = centre
+    for axis in (1, 0):
+        total = np.zeros_like(centre)
+        padding = [(0, 0)] * 3
+        padding[axis] = (radius, radius)
+        padded_n = np.pad(smoothed, padding)
+        padded_n0 = np.pad(centre, padding)
+        padded_rng = np.pad(ranges, padding[:2], constant_values=FAR_AWAY)
+        size = centre.shape[axis]
+        for shift in range(2 * radius + 1):
+            window = [slice(None)] * 2
+            window[axis] = slice(shift, shift + size)
+            window = tuple(window)
+            same = (np.abs(padded_rng[window] - ranges) < near)
+            same &= np.einsum("ijk,ijk->ij", padded_n0[window], centre) > cos_limit
+            total += padded_n[window] * same[..., None]
+        smoothed = total
+    length = np.linalg.norm(smoothed, axis=-1, keepdims=True)
+    return np.where((ok & (length[..., 0] > 1e-6))[..., None], smoothed / np.maximum(length, 1e-6), 0.0)
 
 
 def _grid_derivative(v, rng, mask, axis, max_relative_jump):

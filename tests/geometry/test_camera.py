@@ -97,3 +97,17 @@ def test_clean_depth_keeps_single_differences():
     vertices, mask, _ = _noisy_sphere(0.0)
     np.testing.assert_array_equal(normal_map(vertices, mask),
                                   normal_map(vertices, mask, smoothing_radius=0))
+
+
+def test_averaging_keeps_to_one_face_of_a_crease():
+    # A ridge: two planes about 80 degrees apart meet at the middle columns (x = 59.5).
+    # Two pixels from it, a 5x5 window reaches the other face, whose normals it leaves out.
+    K = intrinsics(120, 100, focal=110)
+    xs = (np.arange(120) - K[0, 2]) / K[0, 0]
+    z = 0.5 + 0.5 * np.abs(xs)[None, :].repeat(100, 0)
+    depth = range_from_zdepth(z.astype(np.float32), K)
+    vertices = vertex_map(depth, K)
+    face = normal_map(vertices, depth > 0, smoothing_radius=0)[50, 70]
+    averaged = normal_map(vertices, depth > 0, smoothing_radius=2)[5:-5, 61]
+    errors = np.degrees(np.arccos(np.clip(averaged @ face, -1, 1)))
+    assert errors.max() < 2.0  # 12 degrees when the other face is averaged in
