@@ -42,7 +42,8 @@ class ColorBy(str, Enum):
 
 @handle_errors
 def align_command(
-    scans: Annotated[Path, typer.Argument(help="A sequence folder (FORMAT.md) or an RGB-D recording.")],
+    scans: Annotated[Path, typer.Argument(
+        help="A sequence folder (README: Input format) or an RGB-D recording.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Fused point cloud (.ply).")],
     pose: PoseOption = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "

@@ -53,7 +53,7 @@ def synth_command(
     object_name: Annotated[str | None, typer.Option(
         "--object", help="Object of the sequence (default: chosen by the seed).")] = None,
 ) -> None:
-    """Render pair scenes with exact depth, normals and flows (FORMAT.md layout), or with
+    """Render pair scenes with exact depth, normals and flows (the README's Input format), or with
     --sequence a turntable sequence with ground-truth poses and the object's mesh."""
     from scanalign.synth.dataset import parse_shard, render_dataset, split_objects
     from scanalign.synth.render import Realism

@@ -2,13 +2,13 @@
 and write the results table (markdown + JSON + recall plot).
 
 The set: pair scenes of the test objects (unseen in training) in both light modes (each
-pair draws its light mode), in angle ranges of 30-60 and 60-100 degrees by default, and
+pair draws its light mode), in angle ranges of 10-30, 30-60 and 60-100 degrees by default, and
 turntable sequences of the test objects: 8 views 45 degrees apart, plus 5 views at 72
 and 4 views at 90 degrees, alternating inconsistent and consistent light; optionally the
 same sequences again as a depth sensor would see them (SENSOR), to show what noise and
 holes cost.
 
-Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 400] ...
+Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 240] ...
 (--help lists the options); the printed command reproduces the table exactly.
 """
 
