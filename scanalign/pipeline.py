@@ -343,7 +343,20 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
                        _turn_votes(pairs, len(clouds), options))
     if step is None:
         return pairs, None, ()
-    return _recheck(clouds, pairs, range(len(pairs)), step, options, progress)
+    return _recheck(clouds, pairs, range(len(pairs)), step, options, progress,
+                    _open_turn(pairs, step, len(clouds), options))
+
+
+def _open_turn(pairs: list[_Pair], step: CommonStep, n_views: int, options: AlignOptions) -> bool:
+    """Whether the views make a full turn that the pairs which passed do not close: a
+    pair that passed with a step of 360 / n_views degrees backs the common step, which
+    comes round in n_views steps, and the chained rotation falls short of the turn.
+    Then some pair that passed is wrong, and those outside the step's window are the
+    ones to doubt (on a 5-view turntable two pairs passed at 20 and 25 degrees on a
+    smooth object where the step is 72, and all five views were aligned 53 degrees off)."""
+    return (options.loop is not False and step.full_turn
+            and is_full_turn(step, n_views, options.turntable)
+            and not closes_loop([result.T_1_from_0 if result.ok else None for _, result in pairs]))
 
 
 def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None,
@@ -386,11 +399,12 @@ def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list
 
 
 def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: CommonStep,
-             options: AlignOptions, progress):
+             options: AlignOptions, progress, doubted: bool = False):
     """(pairs, step, rechecked pairs): the candidates that failed, and those that lie
-    outside the step's window when the step may overrule them, registered again from it."""
+    outside the step's window when the step may overrule them (or when the pairs that
+    passed are `doubted`), registered again from it."""
     size = clouds[0].size
-    overrules = step.overrules(options.turntable)
+    overrules = step.overrules(options.turntable) or doubted
     redo = [i for i in candidates if not pairs[i][1].ok or (
         overrules and not step.contains(pairs[i][1].T_1_from_0, size, options.turntable))]
     pairs = list(pairs)
