@@ -80,8 +80,19 @@ class Isolation:
         return self.near is not None or self.far is not None or self.remove_plane
 
     @property
+    def window(self) -> tuple[float | None, float | None] | None:
+        """(near, far), None without a bound."""
+        return None if self.near is None and self.far is None else (self.near, self.far)
+
+    @property
     def windowed(self) -> bool:
-        return self.near is not None or self.far is not None
+        return self.window is not None
+
+    def window_text(self) -> str:
+        """The window as --depth-range takes it ('0.3:0.9', ':5'), '(none)' without one."""
+        if self.window is None:
+            return "(none)"
+        return ":".join("" if x is None else f"{x:g}" for x in self.window)
 
 
 @dataclass(frozen=True)

@@ -659,14 +659,8 @@ class Provenance:
                    pose, str(weights) if weights else None,
                    weights_sha256(weights) if weights else None, options.loop, options.skip_edges,
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
-                   depth_scale, _depth_window(isolation), bool(isolation and isolation.remove_plane))
-
-
-def _depth_window(isolation: Isolation | None) -> tuple[float | None, float | None] | None:
-    """(near, far) of the isolation, None without a bound."""
-    if isolation is None or (isolation.near is None and isolation.far is None):
-        return None
-    return isolation.near, isolation.far
+                   depth_scale, isolation.window if isolation else None,
+                   bool(isolation and isolation.remove_plane))
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:

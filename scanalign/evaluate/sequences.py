@@ -267,16 +267,10 @@ def _report_isolation(report: PoseReport, given: Isolation | None, path: Path) -
     near, far = report.depth_range or (None, None)
     recorded = Isolation(near, far, report.remove_plane)
     if given is not None and given.active and given != recorded:
-        raise InputError(f"{path}: aligned with --depth-range {_window_text(recorded)} and "
+        raise InputError(f"{path}: aligned with --depth-range {recorded.window_text()} and "
                          f"{'' if recorded.remove_plane else 'no '}--remove-plane; give the same "
                          "or neither")
     return recorded
-
-
-def _window_text(isolation: Isolation) -> str:
-    if not isolation.windowed:
-        return "(none)"
-    return ":".join("" if x is None else f"{x:g}" for x in (isolation.near, isolation.far))
 
 
 def _check_report_fits(report: PoseReport, n_views: int, path: Path, folder: Path) -> None:

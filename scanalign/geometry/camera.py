@@ -7,6 +7,7 @@ depth is the *range* along the pixel ray.
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -54,7 +55,7 @@ def range_from_zdepth(zdepth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return (zdepth / rays[..., 2]).astype(np.float32)
 
 
-NOISE_SMOOTHING = ((0.15, 0), (0.3, 1))
+NOISE_SMOOTHING = ((0.15, 0), (0.3, 1), (math.inf, 2))
 """(noise ratio, averaging radius): below 0.15 single differences are kept, whose detail
 a window would blur (rendered depth measures 0.02-0.08 from 64x48 up); below 0.3 a
 3x3 average; above, 5x5 (depth in millimetres at 0.5 m and 640x480 measures 0.32-0.39,
@@ -104,8 +105,7 @@ def normal_map(
     n[flip] *= -1
     if smoothing_radius is None:
         noise = depth_noise_ratio(v, mask, max_relative_jump)
-        smoothing_radius = next((r for limit, r in NOISE_SMOOTHING if noise < limit),
-                                NOISE_SMOOTHING[-1][1] + 1)
+        smoothing_radius = next(r for limit, r in NOISE_SMOOTHING if noise < limit)
     if smoothing_radius > 0:
         n = _surface_average(n, ok, rng, smoothing_radius, max_relative_jump)
     return n.astype(np.float32)

@@ -73,17 +73,18 @@ def describe(path: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: does not exist")
-    pairs = path.is_dir() and is_dataset(path) or (path / "flow0.png").is_file()
-    if pairs and isolation is not None and isolation.active:
+    dataset = path.is_dir() and is_dataset(path)
+    pair_scene = (path / "flow0.png").is_file()
+    if (dataset or pair_scene) and isolation is not None and isolation.active:
         raise InputError(f"{path}: --depth-range and --remove-plane apply to sequences and "
                          "recordings, and this is pairs")
-    if path.is_dir() and is_dataset(path):
+    if dataset:
         return _describe_dataset(path)
     if path.is_dir() and is_rgbd_recording(path):
         recording = read_scans(path, depth_scale, isolation)
         return PathSummary(path, "rgbd", [summarise_view(i, v) for i, v in enumerate(recording.views)],
                            notes=recording.notes)
-    if (path / "flow0.png").is_file():
+    if pair_scene:
         pair = read_pair(path)
         return PathSummary(path, "pair", [summarise_view(0, pair.view0, path),
                                           summarise_view(1, pair.view1, path)],

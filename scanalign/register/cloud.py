@@ -84,9 +84,13 @@ class ScanCloud:
         return cls(to_open3d(points, view.normals[mask]), size, grid_spacing(vertices, mask),
                    sample, view.depth, np.asarray(view.K, dtype=np.float64))
 
+    def keeps_every_point(self, voxel: float) -> bool:
+        """Whether `at(voxel)` is the full cloud: a voxel no larger than the point spacing."""
+        return voxel <= self.spacing
+
     def at(self, voxel: float) -> o3d.geometry.PointCloud:
         """The cloud downsampled to `voxel` (scene units); the full cloud if voxel <= spacing."""
-        if voxel <= self.spacing:
+        if self.keeps_every_point(voxel):
             return self.full
         if voxel not in self._levels:
             level = self.full.voxel_down_sample(voxel)

@@ -115,4 +115,4 @@ def _distinct_levels(source: ScanCloud, target: ScanCloud,
 
 def _same_clouds(source: ScanCloud, target: ScanCloud, voxel_a: float, voxel_b: float) -> bool:
     """Both voxel sizes give both views' full clouds (neither is downsampled)."""
-    return all(voxel <= cloud.spacing for voxel in (voxel_a, voxel_b) for cloud in (source, target))
+    return all(cloud.keeps_every_point(voxel) for voxel in (voxel_a, voxel_b) for cloud in (source, target))
