@@ -64,6 +64,18 @@ a depth sensor's 2 mm at 0.5 m at 160x128 0.40-0.50: there single differences ar
 rendered depth of the same views 2.3, 1.4 and 1.9)."""
 
 
+RANGE_SMOOTHING_ABOVE = 0.8
+"""Above this noise ratio the normals' own average fails: most neighbours' noisy normals
+lie beyond SAME_SURFACE_DEG of the centre's, so it averages almost nothing. The range is
+then averaged first, over radius r = round(noise), and the normals of the averaged range
+over 2 r. Median normal errors on a knot seen by the benchmark's sensor at 0.7 m:
+- 640x480 (noise 1.75): any normal average alone 42-57 degrees; range radius 2 and
+  normal radius 4: 5.7 (p90 21); range 3 or 4: 5.7-6.5 (p90 26-35, curved parts blur);
+- 320x240 (noise 1.14): normal averages alone 20-28; range 1 and normal 2: 7.7;
+- 160x128 (noise 0.61): the normal average of radius 2 alone 10.5, range 1 and normal
+  2: 11.5 (the object is a few pixels across and its curvature counts more)."""
+
+
 FAR_AWAY = -1e30
 SAME_SURFACE_DEG = 60.0
 """A neighbour whose own normal turns further from the centre's lies on another surface
@@ -87,14 +99,30 @@ def normal_map(
     discontinuities do not produce normals that straddle two surfaces; where the
     central difference is rejected a one-sided one is tried. The average takes the
     neighbours within the same range limit; smoothing_radius None picks it from the
-    depth's noise (`depth_noise_ratio`, NOISE_SMOOTHING). Normals are oriented towards
-    the camera (n . v < 0).
+    depth's noise (`depth_noise_ratio`, NOISE_SMOOTHING), and for very noisy depth
+    averages the range first (RANGE_SMOOTHING_ABOVE). Normals are oriented towards the
+    camera (n . v < 0).
 
     vertices: (H, W, 3); mask: (H, W) bool. Returns (H, W, 3) float32 unit vectors,
     zero where no normal could be computed.
     """
+    normals = np.zeros(vertices.shape, np.float32)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return normals
+    # Only the object's box: a turntable object fills a fraction of a recording's frame.
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    normals[box] = _normal_map(vertices[box], mask[box], max_relative_jump, smoothing_radius)
+    return normals
+
+
+def _normal_map(vertices: np.ndarray, mask: np.ndarray, max_relative_jump: float,
+                smoothing_radius: int | None) -> np.ndarray:
+    """`normal_map` of a vertex map (H, W, 3) and mask (H, W); (H, W, 3) float32."""
     v = vertices.astype(np.float64)
     rng = np.linalg.norm(v, axis=-1)
+    if smoothing_radius is None:
+        v, rng, smoothing_radius = _denoised(v, rng, mask, max_relative_jump)
     du = _grid_derivative(v, rng, mask, axis=1, max_relative_jump=max_relative_jump)
     dv = _grid_derivative(v, rng, mask, axis=0, max_relative_jump=max_relative_jump)
     n = np.cross(du, dv)
@@ -103,12 +131,22 @@ def normal_map(
     n = np.where(ok[..., None], n / np.maximum(length, 1e-12), 0.0)
     flip = np.sum(n * v, axis=-1) > 0
     n[flip] *= -1
-    if smoothing_radius is None:
-        noise = depth_noise_ratio(v, mask, max_relative_jump)
-        smoothing_radius = next(r for limit, r in NOISE_SMOOTHING if noise < limit)
     if smoothing_radius > 0:
         n = _surface_average(n, ok, rng, smoothing_radius, max_relative_jump)
     return n.astype(np.float32)
+
+
+def _denoised(v: np.ndarray, rng: np.ndarray, mask: np.ndarray,
+              max_relative_jump: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(vertices (H, W, 3), range (H, W), normal averaging radius) for the depth's noise:
+    the range averaged first above RANGE_SMOOTHING_ABOVE, else as given."""
+    noise = depth_noise_ratio(v, mask, max_relative_jump)
+    if noise <= RANGE_SMOOTHING_ABOVE:
+        return v, rng, next(r for limit, r in NOISE_SMOOTHING if noise < limit)
+    range_radius = round(noise)
+    smoothed = _range_average(rng, mask, range_radius, max_relative_jump)
+    v = v * np.divide(smoothed, rng, out=np.zeros_like(rng), where=rng > 0)[..., None]
+    return v, smoothed, 2 * range_radius
 
 
 def depth_noise_ratio(vertices: np.ndarray, mask: np.ndarray,
@@ -152,6 +190,32 @@ def _tap(a: np.ndarray, axis: int, k: int) -> np.ndarray:
     index = [slice(None)] * a.ndim
     index[axis] = slice(k, a.shape[axis] - 4 + k)
     return a[tuple(index)]
+
+
+def _range_average(rng: np.ndarray, mask: np.ndarray, radius: int,
+                   max_relative_jump: float) -> np.ndarray:
+    """(H, W) range averaged over a (2 radius + 1)^2 window, along rows and then columns,
+    over the valid neighbours within max_relative_jump of the centre's range (a sensor's
+    noise lies far inside it, a depth jump outside); 0 where `mask` (H, W) is False."""
+    centre = np.where(mask, rng, FAR_AWAY)
+    near = max_relative_jump * rng
+    smoothed = centre
+    for axis in (1, 0):
+        total, count = np.zeros_like(rng), np.zeros_like(rng)
+        padding = [(0, 0)] * 2
+        padding[axis] = (radius, radius)
+        padded = np.pad(smoothed, padding, constant_values=FAR_AWAY)
+        padded_centre = np.pad(centre, padding, constant_values=FAR_AWAY)
+        size = rng.shape[axis]
+        for shift in range(2 * radius + 1):
+            window = [slice(None)] * 2
+            window[axis] = slice(shift, shift + size)
+            window = tuple(window)
+            same = np.abs(padded_centre[window] - centre) < near
+            total += np.where(same, padded[window], 0.0)
+            count += same
+        smoothed = np.where(mask, total / np.maximum(count, 1), FAR_AWAY)
+    return np.where(mask, smoothed, 0.0)
 
 
 def _surface_average(n: np.ndarray, ok: np.ndarray, rng: np.ndarray, radius: int,

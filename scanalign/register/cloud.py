@@ -56,9 +56,9 @@ class ScanCloud:
     full: the view's valid points with their normals (camera frame, scene units);
     size: the object size used for every relative length (scene units);
     spacing: median distance of neighbouring pixels' points (scene units);
-    sample: (M, 3) float64 at most SAMPLE_POINTS of the points, evenly strided, for the
-    verdict's visibility check, with depth: (H, W) the view's range map (0 = no data)
-    and K: (3, 3) its intrinsics.
+    sample, sample_normals: (M, 3) float64 at most SAMPLE_POINTS of the points, evenly
+    strided, and their normals, for the verdict's visibility check, with depth: (H, W)
+    the view's range map (0 = no data) and K: (3, 3) its intrinsics.
     Downsampled levels, FPFH features and dilated masks are computed on first use and
     cached.
     """
@@ -67,6 +67,7 @@ class ScanCloud:
     size: float
     spacing: float
     sample: np.ndarray
+    sample_normals: np.ndarray
     depth: np.ndarray
     K: np.ndarray
     _levels: dict[float, o3d.geometry.PointCloud] = field(default_factory=dict, repr=False)
@@ -78,11 +79,12 @@ class ScanCloud:
         """Points and normals of the view's valid pixels; `size` defaults to the view's own."""
         mask = view.mask & (np.linalg.norm(view.normals, axis=-1) > 0.5)
         vertices = view.vertices()
-        points = vertices[mask]
+        points, normals = vertices[mask], view.normals[mask]
         size = size if size is not None else object_size(points)
-        sample = points[:: max(1, len(points) // SAMPLE_POINTS)].astype(np.float64)
-        return cls(to_open3d(points, view.normals[mask]), size, grid_spacing(vertices, mask),
-                   sample, view.depth, np.asarray(view.K, dtype=np.float64))
+        stride = max(1, len(points) // SAMPLE_POINTS)
+        return cls(to_open3d(points, normals), size, grid_spacing(vertices, mask),
+                   points[::stride].astype(np.float64), normals[::stride].astype(np.float64),
+                   view.depth, np.asarray(view.K, dtype=np.float64))
 
     def keeps_every_point(self, voxel: float) -> bool:
         """Whether `at(voxel)` is the full cloud: a voxel no larger than the point spacing."""

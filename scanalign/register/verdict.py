@@ -20,6 +20,14 @@ on 240 inconsistent-light pairs of training objects: the right candidate ranks f
 on 217 pairs with weight 3, 216 with weight 1; weight 10 gains nothing more."""
 
 
+SILHOUETTE_INCIDENCE_DEG = 70.0
+"""A point seen more obliquely than this by the target camera may project where the
+target has no depth without contradicting it: depth sensors lose surfaces seen at
+grazing angles (the benchmark's sensor beyond 70 degrees). With the true poses of a
+640x480 sensor sequence, 18-31 % of one view's points fell outside the next one's
+silhouette; of those facing within 70 degrees, 1-2.4 %."""
+
+
 @dataclass(frozen=True)
 class Verdict:
     """The checks of one refined pose; `ok` when all pass.
@@ -122,23 +130,27 @@ def visibility_violation(source: ScanCloud, target: ScanCloud, T_target_from_sou
     Every point of the object projects inside the object's silhouette, and none lies in
     front of a surface the camera saw (it would have hidden that surface). A mapped
     source point contradicts the target view when it lies more than `tolerance` (scene
-    units) in front of the target's surface along its ray, or projects outside the
-    target's silhouette (dilated by `tolerance` seen at the median range), where the
-    target saw nothing. Uses the source's sample; returns 0..1 over the points that
-    project inside the image.
+    units) in front of the target's surface along its ray, or, facing the target camera
+    within SILHOUETTE_INCIDENCE_DEG, projects outside the target's silhouette (dilated
+    by `tolerance` seen at the median range), where the target saw nothing. Uses the
+    source's sample; returns 0..1 over the points that project inside the image.
     """
     points = apply(T_target_from_source, source.sample)
-    points = points[points[:, 2] > 1e-9]
+    normals = source.sample_normals @ T_target_from_source[:3, :3].T
+    ahead = points[:, 2] > 1e-9
+    points, normals = points[ahead], normals[ahead]
     height, width = target.depth.shape
     uv = np.rint(project(points, target.K)).astype(np.int64)
     inside = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
     if not inside.any():
         return 0.0
-    uv, ranges = uv[inside], np.linalg.norm(points[inside], axis=1)
+    uv, points, normals = uv[inside], points[inside], normals[inside]
+    ranges = np.linalg.norm(points, axis=1)
     depth = target.depth[uv[:, 1], uv[:, 0]]
     silhouette = target.silhouette(_pixels(target, tolerance))[uv[:, 1], uv[:, 0]]
     in_front = (depth > 0) & (ranges < depth - tolerance)
-    return float(np.mean(in_front | ~silhouette))
+    facing = -np.sum(normals * points, axis=1) > ranges * np.cos(np.radians(SILHOUETTE_INCIDENCE_DEG))
+    return float(np.mean(in_front | (facing & ~silhouette)))
 
 
 def _pixels(cloud: ScanCloud, length: float) -> int:

@@ -93,6 +93,31 @@ def test_noisy_depth_gets_normals_averaged_over_its_surface():
     assert averaged < 0.4 * single
 
 
+def test_very_noisy_depth_gets_its_range_averaged_before_the_normals():
+    # 1.75 spacings of noise (a sensor's 3.7 mm at 640x480): the normals' own average
+    # drops most neighbours as another surface, whatever its radius.
+    vertices, mask, truth = _noisy_sphere(1.75)
+    alone = min(_median_error_deg(normal_map(vertices, mask, smoothing_radius=r), truth, mask)
+                for r in (2, 4, 6))
+    assert alone > 15.0
+    assert _median_error_deg(normal_map(vertices, mask), truth, mask) < 0.4 * alone
+
+
+def test_range_average_keeps_a_plate_apart_from_the_wall_behind_it():
+    # A plate 10 % in front of a wall, both facing the camera, noise 1.5 spacings:
+    # averaged across the edge, the range would ramp and tilt the normals there by
+    # some 70 degrees.
+    K = intrinsics(160, 128, focal=190)
+    z = np.full((128, 160), 0.6)
+    z[:, 80:] = 0.54
+    depth = range_from_zdepth(z.astype(np.float32), K)
+    noisy = depth + np.random.default_rng(0).normal(0, 1.5 * 0.6 / 190, depth.shape)
+    normals = normal_map(vertex_map(noisy.astype(np.float32), K), depth > 0)
+    edge = normals[20:-20, 78:82].reshape(-1, 3)
+    errors = np.degrees(np.arccos(np.clip(edge @ np.array([0.0, 0.0, -1.0]), -1, 1)))
+    assert np.median(errors) < 15.0
+
+
 def test_clean_depth_keeps_single_differences():
     vertices, mask, _ = _noisy_sphere(0.0)
     np.testing.assert_array_equal(normal_map(vertices, mask),

@@ -1,9 +1,12 @@
 """The verdict: right poses pass, wrong ones fail for a reason that names the check."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from scanalign.geometry.transforms import invert
+from scanalign.register import ScanCloud
 from scanalign.register.icp import refine_icp
 from scanalign.register.options import IcpOptions, VerdictOptions
 from scanalign.register.verdict import Verdict, judge, visibility_violation
@@ -25,7 +28,34 @@ class TestVisibilityViolation:
     def test_turned_round_pose_violates(self, pair):
         view0, view1, source, target = pair
         T = perturbed(gt_T_1_from_0(view0, view1), view0, 180.0, axis=(0, 1, 0))
-        assert visibility_violation(source, target, T, 0.02 * source.size) > 0.3
+        assert _both_ways(source, target, T) > 2 * VerdictOptions().max_violation
+
+    def test_depth_lost_at_grazing_angles_is_no_contradiction(self, pair):
+        # A sensor that loses every surface seen beyond 60 degrees: the right pose maps
+        # points of one view onto parts of the object the other has no depth for (0.27 of
+        # them counted against it when every point outside the silhouette did).
+        view0, view1, _, _ = pair
+        source = ScanCloud.from_view(_lose_grazing(view0, 60.0))
+        target = ScanCloud.from_view(_lose_grazing(view1, 60.0), source.size)
+        T = gt_T_1_from_0(view0, view1)
+        assert _both_ways(source, target, T) < 0.5 * VerdictOptions().max_violation
+        turned = perturbed(T, view0, 180.0, axis=(0, 1, 0))
+        assert _both_ways(source, target, turned) > VerdictOptions().max_violation
+
+
+def _both_ways(source, target, T) -> float:
+    """The violation as the verdict takes it: the larger of the two directions."""
+    tolerance = 0.02 * source.size
+    return max(visibility_violation(source, target, T, tolerance),
+               visibility_violation(target, source, invert(T), tolerance))
+
+
+def _lose_grazing(view, limit_deg: float):
+    """The view without depth where its surface is seen beyond `limit_deg` of incidence."""
+    vertices = view.vertices()
+    rays = vertices / np.maximum(np.linalg.norm(vertices, axis=-1, keepdims=True), 1e-12)
+    seen = -np.sum(view.normals * rays, axis=-1) > np.cos(np.radians(limit_deg))
+    return dataclasses.replace(view, depth=np.where(seen, view.depth, 0).astype(view.depth.dtype))
 
 
 class TestJudge:
