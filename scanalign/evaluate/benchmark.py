@@ -6,7 +6,7 @@ pair draws its light mode), in angle ranges of 10-30, 30-60 and 60-100 degrees b
 turntable sequences of the test objects: 8 views 45 degrees apart, plus 5 views at 72
 and 4 views at 90 degrees, alternating inconsistent and consistent light; optionally the
 same sequences again as a depth sensor would see them (SENSOR), to show what noise and
-holes cost.
+holes cost, at the set's size and at a depth camera's 640x480.
 
 Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 240] ...
 (--help lists the options); the printed command reproduces the table exactly.
@@ -58,8 +58,9 @@ class BenchmarkConfig:
     """pairs: total pair scenes, split evenly over `ranges` ((min, max) degrees);
     sequences: (views, step_deg, count) turntable sets; sensor_sequences: sets of the same
     sequences (the same objects, light and seeds) seen with SENSOR's faults; size:
-    (width, height) px of every rendering; weights: None = the default weights;
-    methods: None = all."""
+    (width, height) px of every rendering; sensor_large_sequences: sensor sets rendered
+    at sensor_large_size instead, where the same noise spans several point spacings;
+    weights: None = the default weights; methods: None = all."""
 
     out: Path = Path("data/benchmark")
     pairs: int = 240
@@ -67,19 +68,25 @@ class BenchmarkConfig:
     sequences: tuple[tuple[int, float, int], ...] = ((8, 45.0, 10), (5, 72.0, 10), (4, 90.0, 10))
     sensor_sequences: tuple[tuple[int, float, int], ...] = ()
     size: tuple[int, int] = (160, 128)
+    sensor_large_sequences: tuple[tuple[int, float, int], ...] = ()
+    sensor_large_size: tuple[int, int] = (640, 480)
     seed: int = 0
     workers: int = 2
     weights: Path | None = None
     methods: tuple[str, ...] | None = None
 
 
-SENSOR_TITLE = "Turntable sequences with sensor noise and holes: scanalign against the classical pipeline"
+def sensor_title(size: str = "") -> str:
+    """The sensor sets' table title; `size` names the large sets' image size."""
+    seen = f"sensor noise and holes, {size}" if size else "sensor noise and holes"
+    return f"Turntable sequences with {seen}: scanalign against the classical pipeline"
 
 
 @dataclass(frozen=True)
 class BenchmarkResult:
     """The evaluated pairs and sequences, the network alone on the sequences' steps
-    (empty without weights), the sensor sets' sequences, and the seconds each part took."""
+    (empty without weights), the sensor sets' sequences (at the set's size and large),
+    and the seconds each part took."""
 
     pairs: PairEvaluation
     sequences: tuple[SequenceEvaluation, ...]
@@ -87,6 +94,7 @@ class BenchmarkResult:
     seconds_pairs: float
     seconds_sequences: float
     sensor_sequences: tuple[SequenceEvaluation, ...] = ()
+    sensor_large_sequences: tuple[SequenceEvaluation, ...] = ()
 
 
 def pairs_per_range(config: BenchmarkConfig) -> int:
@@ -97,10 +105,17 @@ def pair_folders(config: BenchmarkConfig) -> list[Path]:
     return [config.out / f"pairs-{lo:g}-{hi:g}" for lo, hi in config.ranges]
 
 
-def sequence_folders(config: BenchmarkConfig, sensor: bool = False) -> list[tuple[Path, int, float, int]]:
-    """(folder, views, step, index) of every sequence (with `sensor`, of the sensor sets);
-    index i picks test object i."""
-    sets, tag = (config.sensor_sequences, "-sensor") if sensor else (config.sequences, "")
+SEQUENCE_KINDS = ("clean", "sensor", "sensor-large")
+"""The kinds of turntable sets: as rendered, seen by SENSOR at the set's size, and seen
+by SENSOR at the large size."""
+
+
+def sequence_folders(config: BenchmarkConfig, kind: str = "clean") -> list[tuple[Path, int, float, int]]:
+    """(folder, views, step, index) of every sequence of one of SEQUENCE_KINDS; index i
+    picks test object i."""
+    sets, tag = {"clean": (config.sequences, ""), "sensor": (config.sensor_sequences, "-sensor"),
+                 "sensor-large": (config.sensor_large_sequences,
+                                  "-sensor-{}x{}".format(*config.sensor_large_size))}[kind]
     return [(config.out / "sequences" / f"{views}x{step:g}{tag}-{i:02d}", views, step, i)
             for views, step, count in sets for i in range(count)]
 
@@ -113,17 +128,18 @@ def render(config: BenchmarkConfig, progress=None) -> None:
         # a seed per range: scene k of every range would otherwise draw the same light
         render_dataset(folder, "test", pairs_per_range(config), options, config.seed * 100 + i,
                        config.workers, resume=True, progress=progress)
-    for sensor in (False, True):
+    for kind in SEQUENCE_KINDS:
+        sensor = kind != "clean"
         realism = SENSOR if sensor else Realism()
-        for folder, views, step, i in sequence_folders(config, sensor):
+        size = config.sensor_large_size if kind == "sensor-large" else config.size
+        for folder, views, step, i in sequence_folders(config, kind):
             # A sensor sequence shares its seed, object and light with the clean one.
             seed = config.seed * 1000 + views * 100 + i
             if folder.is_dir():
-                _check_sequence(folder, seed, config.size, realism)
+                _check_sequence(folder, seed, size, realism)
             else:
                 light = "inconsistent" if i % 2 == 0 else "consistent"
-                render_sequence(folder, views, step, i, light, config.size, seed=seed,
-                                realism=realism)
+                render_sequence(folder, views, step, i, light, size, seed=seed, realism=realism)
             if sensor:  # normals from the noisy depth, as a recording gets them (again,
                 # should a run have stopped between the rendering and this)
                 for normals in folder.glob("normal*.png"):
@@ -162,18 +178,26 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
                                            scanalign_stages=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
-    sensor = []
-    for i, (folder, *_) in enumerate(sequence_folders(config, sensor=True)):
-        sensor.append(evaluate_sequence(folder, config.weights, config.seed))
-        sensor.append(evaluate_sequence(folder, seed=config.seed, classical=True))
-        if progress:
-            progress("sensor sequences", i + 1, len(sequence_folders(config, sensor=True)), folder.name)
+    sensor = {kind: _scanalign_and_classical(config, kind, progress) for kind in SEQUENCE_KINDS[1:]}
     seconds_sequences = time.perf_counter() - middle
     estimator, _ = load_network(config.weights)
     steps = [] if estimator is None else [
         step for folder, *_ in sequence_folders(config) for step in network_steps(folder, estimator)]
     return BenchmarkResult(pairs, tuple(sequences), tuple(steps), middle - start, seconds_sequences,
-                           tuple(sensor))
+                           sensor["sensor"], sensor["sensor-large"])
+
+
+def _scanalign_and_classical(config: BenchmarkConfig, kind: str,
+                             progress=None) -> tuple[SequenceEvaluation, ...]:
+    """Each sequence of a kind aligned by scanalign, then by the classical pipeline."""
+    folders = sequence_folders(config, kind)
+    evaluations = []
+    for i, (folder, *_) in enumerate(folders):
+        evaluations.append(evaluate_sequence(folder, config.weights, config.seed))
+        evaluations.append(evaluate_sequence(folder, seed=config.seed, classical=True))
+        if progress:
+            progress(f"{kind} sequences", i + 1, len(folders), folder.name)
+    return tuple(evaluations)
 
 
 def command_line(config: BenchmarkConfig) -> str:
@@ -181,9 +205,12 @@ def command_line(config: BenchmarkConfig) -> str:
     args = ["python", "-m", "scanalign.evaluate.benchmark", "--out", str(config.out),
             "--pairs", str(config.pairs),
             "--ranges", ",".join(f"{lo:g}-{hi:g}" for lo, hi in config.ranges),
-            "--sequences", ",".join(f"{v}x{s:g}x{n}" for v, s, n in config.sequences),
-            *(["--sensor-sequences", ",".join(f"{v}x{s:g}x{n}" for v, s, n in config.sensor_sequences)]
+            "--sequences", _sets_text(config.sequences),
+            *(["--sensor-sequences", _sets_text(config.sensor_sequences)]
               if config.sensor_sequences else []),
+            *(["--sensor-large-sequences", _sets_text(config.sensor_large_sequences),
+               "--sensor-large-size", "{}x{}".format(*config.sensor_large_size)]
+              if config.sensor_large_sequences else []),
             "--size", f"{config.size[0]}x{config.size[1]}", "--seed", str(config.seed)]
     if config.weights is not None:
         args += ["--weights", str(config.weights)]
@@ -204,9 +231,12 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
                    sequences_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
-    if result.sensor_sequences:
-        tables += [pipelines_table(result.sensor_sequences, title=SENSOR_TITLE),
-                   sequences_table(result.sensor_sequences, title=f"{SENSOR_TITLE} (align)")]
+    large = "{}x{}".format(*config.sensor_large_size)
+    for evaluations, title in ((result.sensor_sequences, sensor_title()),
+                               (result.sensor_large_sequences, sensor_title(large))):
+        if evaluations:
+            tables += [pipelines_table(evaluations, title=title),
+                       sequences_table(evaluations, title=f"{title} (align)")]
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
         "benchmark", result, config.seed, command=command_line(config), targets=targets))
@@ -217,6 +247,17 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
 def _ranges(text: str) -> tuple[tuple[float, float], ...]:
     """'30-60,60-100' -> ((30, 60), (60, 100))."""
     return tuple(tuple(float(x) for x in part.split("-")) for part in text.split(","))
+
+
+def _sets_text(sets: tuple[tuple[int, float, int], ...]) -> str:
+    """((8, 45, 10), (5, 72, 3)) -> '8x45x10,5x72x3'."""
+    return ",".join(f"{v}x{s:g}x{n}" for v, s, n in sets)
+
+
+def _size(text: str) -> tuple[int, int]:
+    """'160x128' -> (160, 128)."""
+    width, height = (int(x) for x in text.split("x"))
+    return width, height
 
 
 def _sequences(text: str) -> tuple[tuple[int, float, int], ...]:
@@ -240,8 +281,13 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
     parser.add_argument("--sensor-sequences", type=_sequences, default=default.sensor_sequences,
                         help="The same turntable sets seen with a depth sensor's noise and holes "
                              "and normals from the depth, VIEWSxSTEPxCOUNT (default none).")
-    parser.add_argument("--size", type=lambda s: tuple(int(x) for x in s.split("x")),
-                        default=default.size, help="Image size WIDTHxHEIGHT.")
+    parser.add_argument("--sensor-large-sequences", type=_sequences,
+                        default=default.sensor_large_sequences,
+                        help="Sensor sets rendered at --sensor-large-size instead, "
+                             "VIEWSxSTEPxCOUNT (default none).")
+    parser.add_argument("--sensor-large-size", type=_size, default=default.sensor_large_size,
+                        help="Image size of the large sensor sets, WIDTHxHEIGHT (default 640x480).")
+    parser.add_argument("--size", type=_size, default=default.size, help="Image size WIDTHxHEIGHT.")
     parser.add_argument("--seed", type=int, default=default.seed)
     parser.add_argument("--workers", type=int, default=default.workers, help="Rendering processes.")
     parser.add_argument("--weights", type=Path, default=None)
@@ -249,7 +295,8 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
                         help=f"Comma-separated, default all: {', '.join(METHOD_NAMES)}.")
     args = parser.parse_args(argv)
     return BenchmarkConfig(args.out, args.pairs, args.ranges, args.sequences, args.sensor_sequences,
-                           args.size, args.seed, args.workers, args.weights, args.methods)
+                           args.size, args.sensor_large_sequences, args.sensor_large_size,
+                           args.seed, args.workers, args.weights, args.methods)
 
 
 def _print_progress(stage: str, done: int, total: int, status: str) -> None:

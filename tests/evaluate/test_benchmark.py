@@ -52,17 +52,26 @@ def errors(document) -> list:
 def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, capsys):
     out = tmp_path / "bench"
     argv = ["--out", str(out), "--pairs", "1", "--ranges", "20-40", "--sequences", "4x90x1",
-            "--sensor-sequences", "4x90x1", "--size", "64x48", "--workers", "1", "--methods", "icp"]
+            "--sensor-sequences", "4x90x1", "--sensor-large-sequences", "4x90x1",
+            "--sensor-large-size", "96x72", "--size", "64x48", "--workers", "1", "--methods", "icp"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    clean, sensor = out / "sequences" / "4x90-00", out / "sequences" / "4x90-sensor-00"
-    made = {f: json.loads((f / "sequence.json").read_text()) for f in (clean, sensor)}
-    assert made[clean]["object"] == made[sensor]["object"] and made[clean]["seed"] == made[sensor]["seed"]
+    clean, sensor, large = (out / "sequences" / name
+                            for name in ("4x90-00", "4x90-sensor-00", "4x90-sensor-96x72-00"))
+    made = {f: json.loads((f / "sequence.json").read_text()) for f in (clean, sensor, large)}
+    for seen in (sensor, large):
+        assert made[clean]["object"] == made[seen]["object"] and made[clean]["seed"] == made[seen]["seed"]
+        assert made[seen]["realism"] == made[sensor]["realism"]
+        assert not list(seen.glob("normal*.png"))
     assert made[sensor]["realism"]["depth_noise"] > 0 and made[clean]["realism"]["depth_noise"] == 0
-    assert not list(sensor.glob("normal*.png")) and list(clean.glob("normal*.png"))
+    assert list(clean.glob("normal*.png"))
+    assert tuple(made[large]["size"]) == (96, 72) and tuple(made[sensor]["size"]) == (64, 48)
     assert "Turntable sequences with sensor noise and holes" in printed and "| 4x90-sensor-00 |" in printed
+    assert "sensor noise and holes, 96x72" in printed and "| 4x90-sensor-96x72-00 |" in printed
     document = json.loads((out / "results.json").read_text())
     assert len(document["evaluation"]["sensor_sequences"]) == 2  # network and classical
+    assert len(document["evaluation"]["sensor_large_sequences"]) == 2
     # The issues' targets are the clean sequences' alone.
     assert all("sensor" not in t["target"] for t in document["targets"])
     assert "--sensor-sequences 4x90x1" in document["command"]
+    assert "--sensor-large-sequences 4x90x1 --sensor-large-size 96x72" in document["command"]
