@@ -71,7 +71,7 @@ class VerdictOptions:
     distance; max_rmse_ratio: inlier RMSE over the final ICP distance (a wrong
     alignment gives about 0.5-0.65, a right one 0.25-0.45); max_violation: the
     fraction of points one view puts where the other saw free space (in front of its
-    surface, or outside its silhouette while facing its camera within 70 degrees, see
+    surface, or outside its silhouette unless its camera sees it edge-on, see
     `verdict.SILHOUETTE_INCIDENCE_DEG`): right poses stay near 0.1,
     wrong ones with a good fitness reach 0.2-0.8 (1.0 switches the check off, for scans
     whose background is not empty); max_correction_deg and max_correction_shift

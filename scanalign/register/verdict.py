@@ -21,11 +21,13 @@ on 217 pairs with weight 3, 216 with weight 1; weight 10 gains nothing more."""
 
 
 SILHOUETTE_INCIDENCE_DEG = 70.0
-"""A point seen more obliquely than this by the target camera may project where the
-target has no depth without contradicting it: depth sensors lose surfaces seen at
-grazing angles (the benchmark's sensor beyond 70 degrees). With the true poses of a
-640x480 sensor sequence, 18-31 % of one view's points fell outside the next one's
-silhouette; of those facing within 70 degrees, 1-2.4 %."""
+"""A point the target camera sees more obliquely than this (between 70 and 110 degrees
+of incidence) may project where the target has no depth without contradicting it:
+depth sensors lose surfaces seen at grazing angles (the benchmark's sensor beyond 70
+degrees). With the true poses of a 640x480 sensor sequence, 18-31 % of one view's
+points fell outside the next one's silhouette, 1-2.4 % of them not edge-on. Points
+facing away beyond the band still count: a pose turned upside down shows the target
+camera the object's back (excusing those let one such pose pass on a clean scan)."""
 
 
 @dataclass(frozen=True)
@@ -130,10 +132,12 @@ def visibility_violation(source: ScanCloud, target: ScanCloud, T_target_from_sou
     Every point of the object projects inside the object's silhouette, and none lies in
     front of a surface the camera saw (it would have hidden that surface). A mapped
     source point contradicts the target view when it lies more than `tolerance` (scene
-    units) in front of the target's surface along its ray, or, facing the target camera
-    within SILHOUETTE_INCIDENCE_DEG, projects outside the target's silhouette (dilated
-    by `tolerance` seen at the median range), where the target saw nothing. Uses the
-    source's sample; returns 0..1 over the points that project inside the image.
+    units) in front of the target's surface along its ray, or, unless the target camera
+    sees it edge-on (its normal beyond SILHOUETTE_INCIDENCE_DEG of the ray, facing the
+    camera or away by less than as much), projects outside the target's silhouette
+    (dilated by `tolerance` seen at the median range), where the target saw nothing.
+    Uses the source's sample; returns 0..1 over the points that project inside the
+    image.
     """
     points = apply(T_target_from_source, source.sample)
     normals = source.sample_normals @ T_target_from_source[:3, :3].T
@@ -149,8 +153,11 @@ def visibility_violation(source: ScanCloud, target: ScanCloud, T_target_from_sou
     depth = target.depth[uv[:, 1], uv[:, 0]]
     silhouette = target.silhouette(_pixels(target, tolerance))[uv[:, 1], uv[:, 0]]
     in_front = (depth > 0) & (ranges < depth - tolerance)
-    facing = -np.sum(normals * points, axis=1) > ranges * np.cos(np.radians(SILHOUETTE_INCIDENCE_DEG))
-    return float(np.mean(in_front | (facing & ~silhouette)))
+    # Seen edge-on either way: a back face just beyond 90 degrees lies behind a grazing
+    # front face near the outline, which the sensor lost too.
+    grazing = (np.abs(np.sum(normals * points, axis=1))
+               < ranges * np.cos(np.radians(SILHOUETTE_INCIDENCE_DEG)))
+    return float(np.mean(in_front | (~grazing & ~silhouette)))
 
 
 def _pixels(cloud: ScanCloud, length: float) -> int:

@@ -25,10 +25,13 @@ class TestVisibilityViolation:
         assert visibility_violation(source, target, T, 0.02 * source.size) < 0.06
         assert visibility_violation(target, source, invert(T), 0.02 * source.size) < 0.06
 
-    def test_turned_round_pose_violates(self, pair):
+    @pytest.mark.parametrize("axis", [(0, 1, 0), (1, 0, 0)])
+    def test_turned_round_pose_violates(self, pair, axis):
+        # Turned about x, the object shows the target camera its back: points facing
+        # away from it still count where they leave its silhouette.
         view0, view1, source, target = pair
-        T = perturbed(gt_T_1_from_0(view0, view1), view0, 180.0, axis=(0, 1, 0))
-        assert _both_ways(source, target, T) > 2 * VerdictOptions().max_violation
+        T = perturbed(gt_T_1_from_0(view0, view1), view0, 180.0, axis=axis)
+        assert visibility_violation(source, target, T, 0.02 * source.size) > 0.3
 
     def test_depth_lost_at_grazing_angles_is_no_contradiction(self, pair):
         # A sensor that loses every surface seen beyond 60 degrees: the right pose maps
