@@ -110,12 +110,19 @@ SEQUENCE_KINDS = ("clean", "sensor", "sensor-large")
 by SENSOR at the large size."""
 
 
+def _kind(config: BenchmarkConfig, kind: str):
+    """(sets, folder tag, image size, realism) of one of SEQUENCE_KINDS."""
+    return {"clean": (config.sequences, "", config.size, Realism()),
+            "sensor": (config.sensor_sequences, "-sensor", config.size, SENSOR),
+            "sensor-large": (config.sensor_large_sequences,
+                             f"-sensor-{_size_text(config.sensor_large_size)}",
+                             config.sensor_large_size, SENSOR)}[kind]
+
+
 def sequence_folders(config: BenchmarkConfig, kind: str = "clean") -> list[tuple[Path, int, float, int]]:
     """(folder, views, step, index) of every sequence of one of SEQUENCE_KINDS; index i
     picks test object i."""
-    sets, tag = {"clean": (config.sequences, ""), "sensor": (config.sensor_sequences, "-sensor"),
-                 "sensor-large": (config.sensor_large_sequences,
-                                  "-sensor-{}x{}".format(*config.sensor_large_size))}[kind]
+    sets, tag, _, _ = _kind(config, kind)
     return [(config.out / "sequences" / f"{views}x{step:g}{tag}-{i:02d}", views, step, i)
             for views, step, count in sets for i in range(count)]
 
@@ -129,9 +136,8 @@ def render(config: BenchmarkConfig, progress=None) -> None:
         render_dataset(folder, "test", pairs_per_range(config), options, config.seed * 100 + i,
                        config.workers, resume=True, progress=progress)
     for kind in SEQUENCE_KINDS:
+        _, _, size, realism = _kind(config, kind)
         sensor = kind != "clean"
-        realism = SENSOR if sensor else Realism()
-        size = config.sensor_large_size if kind == "sensor-large" else config.size
         for folder, views, step, i in sequence_folders(config, kind):
             # A sensor sequence shares its seed, object and light with the clean one.
             seed = config.seed * 1000 + views * 100 + i
@@ -209,9 +215,9 @@ def command_line(config: BenchmarkConfig) -> str:
             *(["--sensor-sequences", _sets_text(config.sensor_sequences)]
               if config.sensor_sequences else []),
             *(["--sensor-large-sequences", _sets_text(config.sensor_large_sequences),
-               "--sensor-large-size", "{}x{}".format(*config.sensor_large_size)]
+               "--sensor-large-size", _size_text(config.sensor_large_size)]
               if config.sensor_large_sequences else []),
-            "--size", f"{config.size[0]}x{config.size[1]}", "--seed", str(config.seed)]
+            "--size", _size_text(config.size), "--seed", str(config.seed)]
     if config.weights is not None:
         args += ["--weights", str(config.weights)]
     if config.methods is not None:
@@ -222,7 +228,7 @@ def command_line(config: BenchmarkConfig) -> str:
 def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     """results.md, results.json and recall.png in `config.out`; returns the markdown."""
     header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(result.sequences)} "
-              f"sequences ({config.size[0]}x{config.size[1]}, seed {config.seed}, weights "
+              f"sequences ({_size_text(config.size)}, seed {config.seed}, weights "
               f"{result.pairs.weights or 'none'}).\n\nReproduce: `{command_line(config)}`\n")
     targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps)
     tables = [targets_table(targets), *pair_tables(result.pairs)]
@@ -231,9 +237,9 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
                    sequences_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
-    large = "{}x{}".format(*config.sensor_large_size)
     for evaluations, title in ((result.sensor_sequences, sensor_title()),
-                               (result.sensor_large_sequences, sensor_title(large))):
+                               (result.sensor_large_sequences,
+                                sensor_title(_size_text(config.sensor_large_size)))):
         if evaluations:
             tables += [pipelines_table(evaluations, title=title),
                        sequences_table(evaluations, title=f"{title} (align)")]
@@ -258,6 +264,11 @@ def _size(text: str) -> tuple[int, int]:
     """'160x128' -> (160, 128)."""
     width, height = (int(x) for x in text.split("x"))
     return width, height
+
+
+def _size_text(size: tuple[int, int]) -> str:
+    """(160, 128) -> '160x128'."""
+    return f"{size[0]}x{size[1]}"
 
 
 def _sequences(text: str) -> tuple[tuple[int, float, int], ...]:

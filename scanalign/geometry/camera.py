@@ -202,20 +202,26 @@ def _range_average(rng: np.ndarray, mask: np.ndarray, radius: int,
     smoothed = centre
     for axis in (1, 0):
         total, count = np.zeros_like(rng), np.zeros_like(rng)
-        padding = [(0, 0)] * 2
-        padding[axis] = (radius, radius)
-        padded = np.pad(smoothed, padding, constant_values=FAR_AWAY)
-        padded_centre = np.pad(centre, padding, constant_values=FAR_AWAY)
-        size = rng.shape[axis]
-        for shift in range(2 * radius + 1):
-            window = [slice(None)] * 2
-            window[axis] = slice(shift, shift + size)
-            window = tuple(window)
-            same = np.abs(padded_centre[window] - centre) < near
-            total += np.where(same, padded[window], 0.0)
+        for neighbour, neighbour_range in zip(_shifted(smoothed, axis, radius, FAR_AWAY),
+                                              _shifted(centre, axis, radius, FAR_AWAY)):
+            same = np.abs(neighbour_range - centre) < near
+            total += np.where(same, neighbour, 0.0)
             count += same
         smoothed = np.where(mask, total / np.maximum(count, 1), FAR_AWAY)
     return np.where(mask, smoothed, 0.0)
+
+
+def _shifted(a: np.ndarray, axis: int, radius: int, fill: float):
+    """The 2 radius + 1 neighbours of every pixel of `a` (H, W, ...) along image `axis`
+    (0 rows, 1 columns), from -radius to +radius, each an array shaped like `a`; `fill`
+    beyond the border."""
+    padding = [(0, 0)] * a.ndim
+    padding[axis] = (radius, radius)
+    padded = np.pad(a, padding, constant_values=fill)
+    for shift in range(2 * radius + 1):
+        window = [slice(None)] * a.ndim
+        window[axis] = slice(shift, shift + a.shape[axis])
+        yield padded[tuple(window)]
 
 
 def _surface_average(n: np.ndarray, ok: np.ndarray, rng: np.ndarray, radius: int,
@@ -235,19 +241,12 @@ def _surface_average(n: np.ndarray, ok: np.ndarray, rng: np.ndarray, radius: int
     smoothed = centre
     for axis in (1, 0):
         total = np.zeros_like(centre)
-        padding = [(0, 0)] * 3
-        padding[axis] = (radius, radius)
-        padded_n = np.pad(smoothed, padding)
-        padded_n0 = np.pad(centre, padding)
-        padded_rng = np.pad(ranges, padding[:2], constant_values=FAR_AWAY)
-        size = centre.shape[axis]
-        for shift in range(2 * radius + 1):
-            window = [slice(None)] * 2
-            window[axis] = slice(shift, shift + size)
-            window = tuple(window)
-            same = (np.abs(padded_rng[window] - ranges) < near)
-            same &= np.einsum("ijk,ijk->ij", padded_n0[window], centre) > cos_limit
-            total += padded_n[window] * same[..., None]
+        for neighbour, neighbour_normal, neighbour_range in zip(
+                _shifted(smoothed, axis, radius, 0.0), _shifted(centre, axis, radius, 0.0),
+                _shifted(ranges, axis, radius, FAR_AWAY)):
+            same = np.abs(neighbour_range - ranges) < near
+            same &= np.einsum("ijk,ijk->ij", neighbour_normal, centre) > cos_limit
+            total += neighbour * same[..., None]
         smoothed = total
     length = np.linalg.norm(smoothed, axis=-1, keepdims=True)
     return np.where((ok & (length[..., 0] > 1e-6))[..., None], smoothed / np.maximum(length, 1e-6), 0.0)

@@ -81,8 +81,7 @@ def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanClo
     T = icp.T_1_from_0
     rmse_ratio = icp.inlier_rmse / icp.distance if icp.fitness > 0 else 1.0
     tolerance = 2.0 * icp.distance
-    violation = max(visibility_violation(source, target, T, tolerance),
-                    visibility_violation(target, source, invert(T), tolerance))
+    violation = two_way_violation(source, target, T, tolerance)
     failures, soft = [], []
     if icp.fitness < options.min_fitness:
         failures.append(f"fitness {icp.fitness:.2f} < {options.min_fitness:.2f}")
@@ -123,6 +122,13 @@ def _centroid_shift(source: ScanCloud, T_a: np.ndarray, T_b: np.ndarray) -> floa
     """Distance between the source centroid mapped by two poses (scene units)."""
     centroid = source.sample.mean(axis=0)
     return float(np.linalg.norm(apply(T_a, centroid) - apply(T_b, centroid)))
+
+
+def two_way_violation(source: ScanCloud, target: ScanCloud, T_target_from_source: np.ndarray,
+                      tolerance: float) -> float:
+    """The larger `visibility_violation` of the two views, each mapped into the other."""
+    return max(visibility_violation(source, target, T_target_from_source, tolerance),
+               visibility_violation(target, source, invert(T_target_from_source), tolerance))
 
 
 def visibility_violation(source: ScanCloud, target: ScanCloud, T_target_from_source: np.ndarray,

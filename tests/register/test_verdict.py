@@ -9,7 +9,7 @@ from scanalign.geometry.transforms import invert
 from scanalign.register import ScanCloud
 from scanalign.register.icp import refine_icp
 from scanalign.register.options import IcpOptions, VerdictOptions
-from scanalign.register.verdict import Verdict, judge, visibility_violation
+from scanalign.register.verdict import Verdict, judge, two_way_violation, visibility_violation
 from tests.register.scenes import cloud_pair, gt_T_1_from_0, perturbed
 
 
@@ -41,16 +41,9 @@ class TestVisibilityViolation:
         source = ScanCloud.from_view(_lose_grazing(view0, 60.0))
         target = ScanCloud.from_view(_lose_grazing(view1, 60.0), source.size)
         T = gt_T_1_from_0(view0, view1)
-        assert _both_ways(source, target, T) < 0.5 * VerdictOptions().max_violation
+        assert two_way_violation(source, target, T, 0.02 * source.size) < 0.5 * VerdictOptions().max_violation
         turned = perturbed(T, view0, 180.0, axis=(0, 1, 0))
-        assert _both_ways(source, target, turned) > VerdictOptions().max_violation
-
-
-def _both_ways(source, target, T) -> float:
-    """The violation as the verdict takes it: the larger of the two directions."""
-    tolerance = 0.02 * source.size
-    return max(visibility_violation(source, target, T, tolerance),
-               visibility_violation(target, source, invert(T), tolerance))
+        assert two_way_violation(source, target, turned, 0.02 * source.size) > VerdictOptions().max_violation
 
 
 def _lose_grazing(view, limit_deg: float):
