@@ -47,6 +47,9 @@ def synth_command(
     depth_noise: Annotated[float, typer.Option(help="Range noise std at 1 m (m), grows with range^2.")] = 0.0,
     grazing: Annotated[float, typer.Option(help="Drop depth beyond this incidence angle (deg).")] = 90.0,
     dropout: Annotated[float, typer.Option(help="Fraction of depth pixels lost in holes.")] = 0.0,
+    sensor_fraction: Annotated[float, typer.Option(
+        help="Pair datasets: the fraction of scenes that get the sensor faults above "
+             "(chosen by the seed); the others are exact.")] = 1.0,
     sequence: Annotated[int | None, typer.Option(
         help="Render one turntable sequence of this many views into OUT instead.")] = None,
     step: Annotated[float, typer.Option(help="Turntable step between views, deg.")] = 45.0,
@@ -73,7 +76,7 @@ def synth_command(
     with make_progress() as progress:
         rendered = render_dataset(out, split, count, options, seed, workers, parse_shard(shard),
                                   resume, meshes, library, realism, ProgressCallback(progress),
-                                  extra_objects)
+                                  extra_objects, sensor_fraction)
     console.print(f"rendered {rendered} scenes into {out / split}")
 
 

@@ -25,7 +25,7 @@ from scanalign.synth.render import Realism
 from scanalign.synth.sampling import PairOptions, intrinsics
 
 GENERATOR = "scanalign.synth"
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 """Raised whenever the same seed would render different scenes; --resume refuses to mix."""
 SPLIT_CODES = {"train": 0, "test": 1}
 
@@ -42,12 +42,22 @@ class Job:
     objects: tuple[ObjectSpec, ...]
     options: PairOptions
     realism: Realism
+    sensor_fraction: float
     nthreads: int
 
 
 def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
     """The generator of scene `index`: its content depends on (seed, split, index) only."""
     return np.random.default_rng([seed, SPLIT_CODES[split], index])
+
+
+def is_sensor_scene(job: Job, index: int) -> bool:
+    """Whether scene `index` gets the job's sensor faults: a draw of its own generator,
+    so that the choice leaves the scene's content (placement, light, noise) as it is."""
+    if job.sensor_fraction >= 1:
+        return True
+    draw = np.random.default_rng([job.seed, SPLIT_CODES[job.split], index, 1]).random()
+    return bool(draw < job.sensor_fraction)
 
 
 def scene_object(job: Job, index: int) -> ObjectSpec:
@@ -89,9 +99,11 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
                    shard: tuple[int, int] = (0, 1), resume: bool = False,
                    meshes: Path | None = None, library: bool = True,
                    realism: Realism = Realism(), progress: Progress | None = None,
-                   extra_objects: int = 0) -> int:
+                   extra_objects: int = 0, sensor_fraction: float = 1.0) -> int:
     """Render scenes OUT/<split>/00000 ... of one split; returns how many were rendered.
 
+    realism: the sensor faults of a `sensor_fraction` of the scenes (chosen per scene by
+    the seed), the others exact, so one split can train for clean and faulty depth.
     Scenes already complete are skipped with resume=True (and refused without it).
     progress(stage, done, total, status) is called as scenes finish.
     """
@@ -102,16 +114,20 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
         raise InputError(f"workers must be at least 1, got {workers}")
     if split not in SPLIT_CODES:
         raise InputError(f"unknown split '{split}' (use train or test)")
+    if not 0 <= sensor_fraction <= 1:
+        raise InputError(f"sensor fraction must be 0 .. 1, got {sensor_fraction}")
     objects = split_objects(split, meshes, library, extra_objects)
     folder = out / split
-    claim_folder(out, split, manifest_entry(split, count, options, seed, objects, realism))
+    claim_folder(out, split, manifest_entry(split, count, options, seed, objects, realism,
+                                            sensor_fraction))
     folder.mkdir(parents=True, exist_ok=True)
     indices = list(shard_range(count, shard))
     todo = [i for i in indices if not (folder / scene_name(i)).is_dir()]
     if len(todo) < len(indices) and not resume:
         raise InputError(f"{folder}: holds {len(indices) - len(todo)} finished scenes of this "
                          "run; pass --resume to skip them, or use another folder")
-    job = Job(str(folder), split, seed, objects, options, realism, 1 if workers > 1 else 0)
+    job = Job(str(folder), split, seed, objects, options, realism, sensor_fraction,
+              1 if workers > 1 else 0)
     _run(job, todo, workers, progress)
     return len(todo)
 
@@ -163,21 +179,24 @@ def _render_scene(index: int) -> str:
     """Render scene `index` into a hidden folder beside its target, then rename it."""
     job = _JOB
     spec = scene_object(job, index)
-    pair = render_pair(spec, scene_rng(job.seed, job.split, index), job.options, job.realism,
-                       _caster(spec, job.nthreads))
+    sensor = is_sensor_scene(job, index)
+    pair = render_pair(spec, scene_rng(job.seed, job.split, index), job.options,
+                       job.realism if sensor else Realism(), _caster(spec, job.nthreads))
     final = Path(job.folder) / scene_name(index)
     partial = Path(job.folder) / f".{scene_name(index)}.partial"
     if partial.exists():
         shutil.rmtree(partial)  # left by an interrupted run
     partial.mkdir()
     write_pair(partial, pair)
-    write_json(partial / "scene.json", {"index": index, **pair.extra})
+    write_json(partial / "scene.json", {"index": index, **pair.extra,
+                                        "sensor": sensor and job.realism.active})
     os.replace(partial, final)
     return final.name
 
 
 def manifest_entry(split: str, count: int, options: PairOptions, seed: int,
-                   objects: tuple[ObjectSpec, ...], realism: Realism) -> dict:
+                   objects: tuple[ObjectSpec, ...], realism: Realism,
+                   sensor_fraction: float = 1.0) -> dict:
     """The manifest's record of one split: what fixes the content of its scenes."""
     return {
         "seed": seed,
@@ -191,6 +210,7 @@ def manifest_entry(split: str, count: int, options: PairOptions, seed: int,
         "objects": [spec.name for spec in objects],
         "backgrounds": NUM_BACKGROUNDS,
         "realism": asdict(realism),
+        "sensor_fraction": sensor_fraction,
     }
 
 

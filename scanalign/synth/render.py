@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scanalign.geometry.camera import pixel_rays
+from scanalign.geometry.camera import normal_map, pixel_rays, vertex_map
 from scanalign.geometry.raycast import MeshCaster
 from scanalign.scan import View
 from scanalign.synth.backgrounds import Background
@@ -37,6 +37,8 @@ class Realism:
     depth_noise: std of range noise at 1 m, metres, growing with range squared;
     grazing_deg: depth is missing where the ray meets the surface at more than this
     angle from its normal (90 = off); dropout: fraction of valid pixels lost in holes.
+    With any of them on, the normals are computed from the faulty depth, as a
+    recording's are: a sensor gives no normals.
     """
 
     depth_noise: float = 0.0
@@ -96,6 +98,9 @@ def render_view(caster: MeshCaster, R_world_from_object: np.ndarray, camera: Cam
     depth[hit] += _depth_noise(rng, realism, depth[hit])
     depth[holes.ravel()] = 0.0
     normals[holes.ravel()] = 0.0
+    if realism.active:
+        depth_map = depth.reshape(h, w)
+        normals = normal_map(vertex_map(depth_map, camera.K), depth_map > 0).reshape(-1, 3)
     all_points = np.zeros((h * w, 3), np.float32)
     all_points[hit] = points
     view = View(image=image, depth=depth.reshape(h, w), normals=normals.reshape(h, w, 3),

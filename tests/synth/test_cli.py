@@ -45,6 +45,7 @@ def test_extra_objects_are_rendered_and_recorded(tmp_path):
     (["--min-angle", "50", "--max-angle", "20"], "angle"),
     (["--split", "val"], "split"),
     (["--dropout", "1.5"], "dropout"),
+    (["--sensor-fraction", "-0.1"], "sensor fraction"),
 ])
 def test_bad_options_exit_2(tmp_path, args, message):
     result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", *args])

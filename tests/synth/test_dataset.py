@@ -6,12 +6,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from scanalign.errors import InputError
 from scanalign.io.pairs import read_pair
 from scanalign.synth.dataset import render_dataset
 from scanalign.synth.objects import LIBRARY
+from scanalign.synth.render import Realism
 from scanalign.synth.sampling import PairOptions
 
 OPTIONS = PairOptions(width=48, height=40, light="mixed")
@@ -96,3 +98,31 @@ def test_a_split_can_grow_with_resume(tmp_path):
     assert (tmp_path / "train/00001/flow0.png").read_bytes() == first
     manifest = json.loads((tmp_path / "dataset.json").read_text())
     assert manifest["splits"]["train"]["count"] == 3
+
+
+def test_sensor_fraction_gives_faults_to_some_scenes_and_leaves_the_others_exact(reference, tmp_path):
+    sensor = Realism(depth_noise=0.01, grazing_deg=70, dropout=0.05)
+    render_dataset(tmp_path, "train", 4, OPTIONS, seed=3, realism=sensor, sensor_fraction=0.5)
+    faulty = {scene: json.loads((tmp_path / "train" / scene / "scene.json").read_text())["sensor"]
+              for scene in ("00000", "00001", "00002", "00003")}
+    assert 0 < sum(faulty.values()) < 4
+    for scene, is_faulty in faulty.items():
+        if not is_faulty:
+            made, exact_files = _files(tmp_path / "train" / scene), _files(reference / "train" / scene)
+            assert {k: v for k, v in made.items() if k != "scene.json"} == \
+                {k: v for k, v in exact_files.items() if k != "scene.json"}
+            continue
+        pair = read_pair(tmp_path / "train" / scene)
+        exact = read_pair(reference / "train" / scene)
+        kept = pair.view0.mask & exact.view0.mask
+        assert pair.view0.mask.sum() < exact.view0.mask.sum()
+        # Normals come from the faulty depth, as a sensor's would: not the exact ones.
+        cosine = np.sum(pair.view0.normals[kept] * exact.view0.normals[kept], axis=1)
+        assert np.median(np.degrees(np.arccos(np.clip(cosine, -1, 1)))) > 2.0
+    manifest = json.loads((tmp_path / "dataset.json").read_text())
+    assert manifest["splits"]["train"]["sensor_fraction"] == 0.5
+
+
+def test_sensor_fraction_outside_0_to_1_is_refused(tmp_path):
+    with pytest.raises(InputError, match="sensor fraction"):
+        render_dataset(tmp_path, "train", 1, OPTIONS, sensor_fraction=1.5)
