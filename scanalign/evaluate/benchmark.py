@@ -86,7 +86,8 @@ def sensor_title(size: str = "") -> str:
 class BenchmarkResult:
     """The evaluated pairs and sequences, the network alone on the sequences' steps
     (empty without weights), the sensor sets' sequences (at the set's size and large),
-    and the seconds each part took."""
+    the network alone on the steps of the sensor sets at the set's size, and the seconds
+    each part took."""
 
     pairs: PairEvaluation
     sequences: tuple[SequenceEvaluation, ...]
@@ -95,6 +96,7 @@ class BenchmarkResult:
     seconds_sequences: float
     sensor_sequences: tuple[SequenceEvaluation, ...] = ()
     sensor_large_sequences: tuple[SequenceEvaluation, ...] = ()
+    sensor_network_steps: tuple[NetworkStep, ...] = ()
 
 
 def pairs_per_range(config: BenchmarkConfig) -> int:
@@ -187,10 +189,11 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
     sensor = {kind: _scanalign_and_classical(config, kind, progress) for kind in SEQUENCE_KINDS[1:]}
     seconds_sequences = time.perf_counter() - middle
     estimator, _ = load_network(config.weights)
-    steps = [] if estimator is None else [
-        step for folder, *_ in sequence_folders(config) for step in network_steps(folder, estimator)]
-    return BenchmarkResult(pairs, tuple(sequences), tuple(steps), middle - start, seconds_sequences,
-                           sensor["sensor"], sensor["sensor-large"])
+    steps = {kind: () if estimator is None else tuple(
+        step for folder, *_ in sequence_folders(config, kind) for step in network_steps(folder, estimator))
+        for kind in SEQUENCE_KINDS[:2]}
+    return BenchmarkResult(pairs, tuple(sequences), steps["clean"], middle - start, seconds_sequences,
+                           sensor["sensor"], sensor["sensor-large"], steps["sensor"])
 
 
 def _scanalign_and_classical(config: BenchmarkConfig, kind: str,
@@ -243,6 +246,10 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
         if evaluations:
             tables += [pipelines_table(evaluations, title=title),
                        sequences_table(evaluations, title=f"{title} (align)")]
+    if result.sensor_network_steps:
+        tables.append(network_steps_table(
+            result.sensor_network_steps,
+            "Turntable steps with sensor noise and holes: the network alone, before ICP"))
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
         "benchmark", result, config.seed, command=command_line(config), targets=targets))

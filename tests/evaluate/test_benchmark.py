@@ -71,6 +71,10 @@ def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, cap
     document = json.loads((out / "results.json").read_text())
     assert len(document["evaluation"]["sensor_sequences"]) == 2  # network and classical
     assert len(document["evaluation"]["sensor_large_sequences"]) == 2
+    # The network alone on the sensor set's steps (the large set's are not measured).
+    assert "Turntable steps with sensor noise and holes: the network alone" in printed
+    steps = document["evaluation"]["sensor_network_steps"]
+    assert {s["sequence"] for s in steps} == {"4x90-sensor-00"} and len(steps) == 4
     # The issues' targets are the clean sequences' alone.
     assert all("sensor" not in t["target"] for t in document["targets"])
     assert "--sensor-sequences 4x90x1" in document["command"]
