@@ -66,6 +66,9 @@ def synth_command(
     width, height = parse_size(size)
     realism = _realism(Realism, depth_noise, grazing, dropout)
     if sequence is not None:
+        if sensor_fraction != 1.0:
+            raise InputError("--sensor-fraction is for pair datasets: every view of a "
+                             "--sequence gets the sensor faults")
         spec = choose_object(split_objects(split or "test", meshes, library), object_name, seed)
         render_sequence(out, sequence, step, spec, light, (width, height), seed, realism)
         console.print(f"rendered {sequence} views of {spec.name} into {out}")

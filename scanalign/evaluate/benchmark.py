@@ -249,7 +249,9 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     if result.sensor_network_steps:
         tables.append(network_steps_table(
             result.sensor_network_steps,
-            "Turntable steps with sensor noise and holes: the network alone, before ICP"))
+            "Turntable steps with sensor noise and holes: the network alone, before ICP",
+            f"every consecutive pair of the sensor sequences at {_size_text(config.size)}, "
+            "the loop pair included"))
     write_markdown(config.out / "results.md", tables, header)
     write_report_json(config.out / "results.json", report_json(
         "benchmark", result, config.seed, command=command_line(config), targets=targets))

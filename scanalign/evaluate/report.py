@@ -255,7 +255,9 @@ def pair_methods_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
 
 
 def network_steps_table(steps: Sequence[NetworkStep],
-                        title: str = "Turntable steps: the network alone, before ICP") -> Table:
+                        title: str = "Turntable steps: the network alone, before ICP",
+                        note: str = "every consecutive pair of the sequences above, "
+                                    "the loop pair included") -> Table:
     """Per turntable step size: the share of pairs each network pose has within
     WITHIN_DEG before ICP (and the better of 3 Step and Procrustes), and their medians."""
     groups = by_turntable_step(steps)
@@ -265,8 +267,7 @@ def network_steps_table(steps: Sequence[NetworkStep],
     rows = tuple((f"{size:g}", str(len(group)), *(fmt(within_pct(group, (m,)), 1) for m in STEP_METHODS),
                   fmt(within_pct(group, BEST_OF), 1), *(fmt(median_deg(group, m), 2) for m in STEP_METHODS))
                  for size, group in sorted(groups.items()))
-    return Table(title, columns, rows,
-                 "every consecutive pair of the sequences above, the loop pair included")
+    return Table(title, columns, rows, note)
 
 
 def to_markdown(tables: Sequence[Table]) -> str:

@@ -116,6 +116,9 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
         raise InputError(f"unknown split '{split}' (use train or test)")
     if not 0 <= sensor_fraction <= 1:
         raise InputError(f"sensor fraction must be 0 .. 1, got {sensor_fraction}")
+    if not realism.active or sensor_fraction == 0:
+        # Exact scenes however asked for: one record, so such splits resume each other.
+        realism, sensor_fraction = Realism(), 1.0
     objects = split_objects(split, meshes, library, extra_objects)
     folder = out / split
     claim_folder(out, split, manifest_entry(split, count, options, seed, objects, realism,
@@ -189,7 +192,7 @@ def _render_scene(index: int) -> str:
     partial.mkdir()
     write_pair(partial, pair)
     write_json(partial / "scene.json", {"index": index, **pair.extra,
-                                        "sensor": sensor and job.realism.active})
+                                        "sensor": job.realism.active and sensor})
     os.replace(partial, final)
     return final.name
 

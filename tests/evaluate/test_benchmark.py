@@ -75,6 +75,7 @@ def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, cap
     assert "Turntable steps with sensor noise and holes: the network alone" in printed
     steps = document["evaluation"]["sensor_network_steps"]
     assert {s["sequence"] for s in steps} == {"4x90-sensor-00"} and len(steps) == 4
+    assert {s["sequence"] for s in document["evaluation"]["network_steps"]} == {"4x90-00"}
     # The issues' targets are the clean sequences' alone.
     assert all("sensor" not in t["target"] for t in document["targets"])
     assert "--sensor-sequences 4x90x1" in document["command"]

@@ -46,6 +46,7 @@ def test_extra_objects_are_rendered_and_recorded(tmp_path):
     (["--split", "val"], "split"),
     (["--dropout", "1.5"], "dropout"),
     (["--sensor-fraction", "-0.1"], "sensor fraction"),
+    (["--sequence", "4", "--depth-noise", "0.01", "--sensor-fraction", "0.5"], "--sensor-fraction"),
 ])
 def test_bad_options_exit_2(tmp_path, args, message):
     result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", *args])

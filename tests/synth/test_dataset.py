@@ -17,6 +17,7 @@ from scanalign.synth.render import Realism
 from scanalign.synth.sampling import PairOptions
 
 OPTIONS = PairOptions(width=48, height=40, light="mixed")
+SENSOR = Realism(depth_noise=0.01, grazing_deg=70, dropout=0.05)
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -101,16 +102,13 @@ def test_a_split_can_grow_with_resume(tmp_path):
 
 
 def test_sensor_fraction_gives_faults_to_some_scenes_and_leaves_the_others_exact(reference, tmp_path):
-    sensor = Realism(depth_noise=0.01, grazing_deg=70, dropout=0.05)
-    render_dataset(tmp_path, "train", 4, OPTIONS, seed=3, realism=sensor, sensor_fraction=0.5)
+    render_dataset(tmp_path, "train", 4, OPTIONS, seed=3, realism=SENSOR, sensor_fraction=0.5)
     faulty = {scene: json.loads((tmp_path / "train" / scene / "scene.json").read_text())["sensor"]
               for scene in ("00000", "00001", "00002", "00003")}
     assert 0 < sum(faulty.values()) < 4
     for scene, is_faulty in faulty.items():
         if not is_faulty:
-            made, exact_files = _files(tmp_path / "train" / scene), _files(reference / "train" / scene)
-            assert {k: v for k, v in made.items() if k != "scene.json"} == \
-                {k: v for k, v in exact_files.items() if k != "scene.json"}
+            assert _files(tmp_path / "train" / scene) == _files(reference / "train" / scene)
             continue
         pair = read_pair(tmp_path / "train" / scene)
         exact = read_pair(reference / "train" / scene)
@@ -126,3 +124,20 @@ def test_sensor_fraction_gives_faults_to_some_scenes_and_leaves_the_others_exact
 def test_sensor_fraction_outside_0_to_1_is_refused(tmp_path):
     with pytest.raises(InputError, match="sensor fraction"):
         render_dataset(tmp_path, "train", 1, OPTIONS, sensor_fraction=1.5)
+
+
+def test_a_sensor_fraction_split_is_the_same_with_any_workers_and_refuses_another_fraction(tmp_path):
+    render_dataset(tmp_path / "a", "train", 4, OPTIONS, seed=3, realism=SENSOR, sensor_fraction=0.5)
+    render_dataset(tmp_path / "b", "train", 4, OPTIONS, seed=3, realism=SENSOR, sensor_fraction=0.5,
+                   workers=2)
+    assert _files(tmp_path / "a") == _files(tmp_path / "b")
+    with pytest.raises(InputError, match="sensor_fraction"):
+        render_dataset(tmp_path / "a", "train", 5, OPTIONS, seed=3, realism=SENSOR,
+                       sensor_fraction=0.25, resume=True)
+
+
+@pytest.mark.parametrize("realism, fraction", [(Realism(), 0.5), (SENSOR, 0.0)])
+def test_a_split_without_faults_is_recorded_as_exact_however_asked_for(reference, tmp_path,
+                                                                      realism, fraction):
+    render_dataset(tmp_path, "train", 4, OPTIONS, seed=3, realism=realism, sensor_fraction=fraction)
+    assert _files(tmp_path) == _files(reference)
