@@ -52,8 +52,11 @@ def scene_rng(seed: int, split: str, index: int) -> np.random.Generator:
 
 
 def is_sensor_scene(job: Job, index: int) -> bool:
-    """Whether scene `index` gets the job's sensor faults: a draw of its own generator,
-    so that the choice leaves the scene's content (placement, light, noise) as it is."""
+    """Whether scene `index` gets the job's sensor faults (none without any): a draw of
+    its own generator, so that the choice leaves the scene's content (placement, light,
+    noise) as it is."""
+    if not job.realism.active:
+        return False
     if job.sensor_fraction >= 1:
         return True
     draw = np.random.default_rng([job.seed, SPLIT_CODES[job.split], index, 1]).random()
@@ -192,7 +195,7 @@ def _render_scene(index: int) -> str:
     partial.mkdir()
     write_pair(partial, pair)
     write_json(partial / "scene.json", {"index": index, **pair.extra,
-                                        "sensor": job.realism.active and sensor})
+                                        "sensor": sensor})
     os.replace(partial, final)
     return final.name
 

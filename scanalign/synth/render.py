@@ -97,13 +97,12 @@ def render_view(caster: MeshCaster, R_world_from_object: np.ndarray, camera: Cam
     holes = _sensor_holes(rng, realism, normals, rays_cam, hit, (h, w))
     depth[hit] += _depth_noise(rng, realism, depth[hit])
     depth[holes.ravel()] = 0.0
-    normals[holes.ravel()] = 0.0
-    if realism.active:
-        depth_map = depth.reshape(h, w)
-        normals = normal_map(vertex_map(depth_map, camera.K), depth_map > 0).reshape(-1, 3)
+    depth, normals = depth.reshape(h, w), normals.reshape(h, w, 3)
+    if realism.active:  # a sensor gives no normals: from its faulty depth, as a recording's
+        normals = normal_map(vertex_map(depth, camera.K), depth > 0)
     all_points = np.zeros((h * w, 3), np.float32)
     all_points[hit] = points
-    view = View(image=image, depth=depth.reshape(h, w), normals=normals.reshape(h, w, 3),
+    view = View(image=image, depth=depth, normals=normals,
                 K=camera.K.copy(), R=camera.R.copy(), t=camera.t.copy(),
                 light_pos=np.asarray(light, np.float64).copy())
     return RenderedView(view, all_points.reshape(h, w, 3), hit.reshape(h, w), holes)
