@@ -10,6 +10,7 @@ view's own background.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -20,10 +21,11 @@ from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
 from scanalign.scan import View
 
 REFINE_PASSES = 2
-"""Re-estimations after the first pose. Within 5 degrees after 0 / 1 / 2 / 3 / 4 passes
-(shipped weights): 39 / 63 / 70 / 69 / 70 % of the 30-60 degree benchmark pairs,
-5 / 24 / 33 / 33 / 31 % of the 60-100 degree ones; a third pass buys nothing for its
-cost."""
+"""Re-estimations after the first pose. Within 5 degrees after 2 / 3 passes (shipped
+weights, the benchmark's clean turntable steps): 88.8 / 88.8 % of the 45-degree steps,
+50 / 50 % of the 72-degree and 25 / 30 % of the 90-degree ones; before view 0 was cut to
+the reprojection's support (see `refine_by_reprojection`) 0 / 1 / 2 / 3 / 4 passes gave
+39 / 63 / 70 / 69 / 70 % of the 30-60 degree benchmark pairs."""
 CONVERGED_DEG = 0.25
 """A residual rotation below this ends the passes: another would not move the pose."""
 MAX_SLOPE = 10.0
@@ -87,11 +89,18 @@ def _background(view: View, shape: tuple[int, int]) -> np.ndarray:
     return np.where(view.mask, level, view.image).astype(np.float32)
 
 
+def restrict_to(view: View, keep: np.ndarray) -> View:
+    """`view` with depth and normals only where `keep` (H, W) bool is set; its image as is."""
+    return dataclasses.replace(view, depth=np.where(keep, view.depth, 0).astype(np.float32),
+                               normals=np.where(keep[..., None], view.normals, 0).astype(np.float32))
+
+
 def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
                            one_pass: OnePass, passes: int = REFINE_PASSES) -> np.ndarray:
     """T_1_from_0 (4, 4) re-estimated `passes` times: view 1 reprojected into camera 0
     at the current pose, one_pass(view0, reprojected) -> the residual T_seen_from_0,
-    composed as T <- T @ residual. Stops early when the residual is below CONVERGED_DEG
+    composed as T <- T @ residual. View 0 goes into each pass with only the pixels the
+    reprojection covers. Stops early when the residual is below CONVERGED_DEG
     or the reprojection keeps too little of view 1."""
     T = np.asarray(T_1_from_0, np.float64)
     # View 1's pixel count as camera 0 would image the object at the same range.
@@ -101,7 +110,10 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
         seen = reproject_view(view1, invert(T), view0.K, view0.shape)
         if seen.mask.sum() < needed:
             break
-        residual = one_pass(view0, seen)
+        # The part of view 0 that view 1 never saw, left in, reads to the network as
+        # motion: at the true pose it finds residuals of up to 13 degrees on the
+        # benchmark's 45-degree steps, and 0.6-3.4 where view 0 is cut to the same support.
+        residual = one_pass(restrict_to(view0, seen.mask), seen)
         T = T @ residual
         # Rotation alone decides: a residual shift comes with a residual turn here, since
         # the network's poses err mostly in rotation.
