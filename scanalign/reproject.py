@@ -20,12 +20,9 @@ from scanalign.geometry.raycast import MeshCaster
 from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
 from scanalign.scan import View
 
-REFINE_PASSES = 2
-"""Re-estimations after the first pose. Within 5 degrees after 2 / 3 passes (shipped
-weights, the benchmark's clean turntable steps): 88.8 / 88.8 % of the 45-degree steps,
-50 / 50 % of the 72-degree and 25 / 30 % of the 90-degree ones; before view 0 was cut to
-the reprojection's support (see `refine_by_reprojection`) 0 / 1 / 2 / 3 / 4 passes gave
-39 / 63 / 70 / 69 / 70 % of the 30-60 degree benchmark pairs."""
+REFINE_PASSES = 3
+"""Re-estimations after the first pose: the first on the whole of view 0, the others on
+view 0 cut to the reprojection's support (see `refine_by_reprojection`)."""
 CONVERGED_DEG = 0.25
 """A residual rotation below this ends the passes: another would not move the pose."""
 MAX_SLOPE = 10.0
@@ -99,21 +96,29 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
                            one_pass: OnePass, passes: int = REFINE_PASSES) -> np.ndarray:
     """T_1_from_0 (4, 4) re-estimated `passes` times: view 1 reprojected into camera 0
     at the current pose, one_pass(view0, reprojected) -> the residual T_seen_from_0,
-    composed as T <- T @ residual. View 0 goes into each pass with only the pixels the
-    reprojection covers. Stops early when the residual is below CONVERGED_DEG
-    or the reprojection keeps too little of view 1."""
+    composed as T <- T @ residual. The first pass sees all of view 0, the later ones
+    only its pixels that the reprojection covers. Stops early when the residual is below
+    CONVERGED_DEG or the reprojection keeps too little of view 1.
+
+    Why the cut, and why not at first: the part of view 0 that view 1 never saw reads to
+    the network as motion (at the true pose it finds residuals of up to 13 degrees on
+    the benchmark's 45-degree steps, 0.6-3.4 on the cut view 0); but from a start far
+    off, a view 0 cut to the reprojection's silhouette looks aligned whatever the pose.
+    The network alone within 5 degrees on the benchmark's clean 45 / 72 / 90-degree
+    turntable steps (shipped weights), by the passes' kinds (U uncut, C cut): UU 81.2 /
+    36 / 20 %, CC 88.8 / 50 / 25, CCC 88.8 / 50 / 30, UCC 87.5 / 54 / 22.5; `align` on
+    the benchmark's clean and sensor sets aligned as many views with UCC as with UU
+    (170/170 and 132/170), while CC and CCC lost a 90-degree sequence and 3 views of the
+    72-degree sensor set."""
     T = np.asarray(T_1_from_0, np.float64)
     # View 1's pixel count as camera 0 would image the object at the same range.
     focal_ratio = np.sqrt(np.linalg.det(view0.K[:2, :2]) / np.linalg.det(view1.K[:2, :2]))
     needed = max(MIN_SEEN_FRACTION * int(view1.mask.sum()) * focal_ratio ** 2, 1.0)
-    for _ in range(passes):
+    for k in range(passes):
         seen = reproject_view(view1, invert(T), view0.K, view0.shape)
         if seen.mask.sum() < needed:
             break
-        # The part of view 0 that view 1 never saw, left in, reads to the network as
-        # motion: at the true pose it finds residuals of up to 13 degrees on the
-        # benchmark's 45-degree steps, and 0.6-3.4 where view 0 is cut to the same support.
-        residual = one_pass(restrict_to(view0, seen.mask), seen)
+        residual = one_pass(view0 if k == 0 else restrict_to(view0, seen.mask), seen)
         T = T @ residual
         # Rotation alone decides: a residual shift comes with a residual turn here, since
         # the network's poses err mostly in rotation.

@@ -85,23 +85,26 @@ def test_refinement_composes_the_residual_onto_the_pose(views):
     assert rotation < 0.3 and translation < 0.005
 
 
-def test_each_pass_sees_view0_only_where_the_reprojection_has_data(views):
+def test_passes_after_the_first_see_view0_only_where_the_reprojection_has_data(views):
     view0, view1 = views
     T_gt = gt_T_1_from_0(view0, view1)
     given = []
+    turn = perturbed(np.eye(4), view0, 1.0)  # far from converged: another pass follows
 
     def record(v0: View, seen: View) -> np.ndarray:
         given.append((v0, seen))
-        return np.eye(4)  # converged at once: one pass
+        return turn if len(given) == 1 else np.eye(4)
 
     refine_by_reprojection(view0, view1, T_gt, record)
-    (v0, seen), = given
+    assert len(given) == 2
+    (first, _), (cut, seen) = given
+    assert first is view0
     # A 30-degree step: view 0 shows surface that view 1 never saw, and it is cut away.
-    assert v0.mask.sum() < 0.95 * view0.mask.sum()
-    assert np.array_equal(v0.mask, view0.mask & seen.mask)
-    assert not v0.normals[~v0.mask].any()
-    assert np.array_equal(v0.depth[v0.mask], view0.depth[v0.mask])
-    assert np.array_equal(v0.image, view0.image)
+    assert cut.mask.sum() < 0.95 * view0.mask.sum()
+    assert np.array_equal(cut.mask, view0.mask & seen.mask)
+    assert not cut.normals[~cut.mask].any()
+    assert np.array_equal(cut.depth[cut.mask], view0.depth[cut.mask])
+    assert np.array_equal(cut.image, view0.image)
 
 
 def _never(view0, seen):
