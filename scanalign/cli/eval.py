@@ -41,7 +41,8 @@ def eval_command(
     split: Annotated[str, typer.Option(help="Split of a dataset to evaluate.")] = "test",
     methods: Annotated[str | None, typer.Option(
         help="Comma-separated pose methods (pairs; default all): net-1step, net-3step, "
-             "net-procrustes, net-refined, each +icp, scanalign, fpfh-ransac+icp, icp, sift-ransac, "
+             "net-procrustes, net-refined, each +icp, net-3step-flipavg, net-procrustes-flipavg "
+             "(averaged over the four image flips), scanalign, fpfh-ransac+icp, icp, sift-ransac, "
              "sift-ransac+icp.")] = None,
     weights: Annotated[Path | None, typer.Option(
         help="Flow2PoseNet weights (default $SCANALIGN_WEIGHTS or the shipped ones).")] = None,

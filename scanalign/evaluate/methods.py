@@ -4,6 +4,9 @@
   (register.network); net-refined: the procrustes pose re-estimated on view 1
   reprojected at it (reproject.py); each also `+icp`: coarse-to-fine point-to-plane
   ICP from it.
+- net-3step-flipavg, net-procrustes-flipavg: those poses averaged over the pair's four
+  image flips (net.flips), one pass of four times the batch; not `align`'s: on the
+  benchmark's sensor sets it aligned fewer views with them.
 - scanalign: what `align` does for each pair (register.register_pair): ICP from the
   network's procrustes pose, then while each fails its verdict from its 3step pose,
   FPFH + RANSAC, and the refined pose.
@@ -30,6 +33,7 @@ import cv2
 import numpy as np
 
 from scanalign.io.paths import readable
+from scanalign.net.flips import ALL_FLIPS, NO_FLIPS, Flip
 from scanalign.register import (
     GlobalOptions,
     IcpOptions,
@@ -50,6 +54,8 @@ from scanalign.register.network import (
 from scanalign.scan import View
 
 NETWORK_POSES = ("1step", "3step", "procrustes", REFINED)
+FLIP_AVERAGED_POSES = ("3step", "procrustes")
+FLIP_AVERAGED_SUFFIX = "-flipavg"
 SIFT_RATIO = 0.8
 MIN_SIFT_MATCHES = 6
 MIN_RANSAC_INLIERS = 4
@@ -99,10 +105,12 @@ class PairContext:
             raise value
         return value
 
-    def network(self) -> NetworkEstimate:
+    def network(self, flips: tuple[Flip, ...] = NO_FLIPS) -> NetworkEstimate:
+        """The network's estimate for the pair, its poses averaged over `flips`."""
         if self.estimator is None:
             raise MethodFailure("no network weights")
-        estimate = self.shared("network", lambda: self.estimator.estimate(self.view0, self.view1))
+        estimate = self.shared(("network", flips),
+                               lambda: self.estimator.estimate(self.view0, self.view1, flips))
         # The refined pose is shared too, so every method using it is charged its passes.
         return replace(estimate, refine=lambda T: self.shared(("refined", T.tobytes()),
                                                               lambda: estimate.refine(T)))
@@ -154,8 +162,8 @@ def run_method(method: Method, context: PairContext) -> MethodRun:
     return MethodRun(T, seconds, error)
 
 
-def _network_pose(name: str) -> Callable[[PairContext], np.ndarray]:
-    return lambda context: context.network().pose(name)
+def _network_pose(name: str, flips: tuple[Flip, ...] = NO_FLIPS) -> Callable[[PairContext], np.ndarray]:
+    return lambda context: context.network(flips).pose(name)
 
 
 def _then_icp(start: Callable[[PairContext], np.ndarray]) -> Callable[[PairContext], np.ndarray]:
@@ -231,6 +239,8 @@ def sift_ransac(view0: View, view1: View, size: float, seed: int) -> np.ndarray:
 def _registry() -> dict[str, Method]:
     methods = [Method(f"net-{name}", _network_pose(name), True) for name in NETWORK_POSES]
     methods += [Method(f"{m.name}+icp", _then_icp(m.estimate), True) for m in list(methods)]
+    methods += [Method(f"net-{name}{FLIP_AVERAGED_SUFFIX}", _network_pose(name, ALL_FLIPS), True)
+                for name in FLIP_AVERAGED_POSES]
     methods.append(Method("scanalign", _scanalign, True))
     methods += [Method("fpfh-ransac+icp", _then_icp(_fpfh)), Method("icp", _then_icp(_identity)),
                 Method("sift-ransac", _sift), Method("sift-ransac+icp", _then_icp(_sift))]

@@ -5,7 +5,8 @@ short instead of leaving the comparison to the reader.
 Issue 4 (network): on inconsistent-light pairs 30-60 degrees apart, the 3 Step AE (unit
 cube, median) at most the paper's 0.035 and the better of 3 Step and Procrustes within
 5 degrees on 90 % of pairs; with consistent light an AE at most the paper's 0.023; one
-pair's inference under 0.5 s. Issue 5 (align): every view within 1 degree on 9 of 10
+pair's inference under 0.5 s; each also for the poses averaged over the image flips.
+Issue 5 (align): every view within 1 degree on 9 of 10
 8 x 45 sequences and on 8 of 10 5 x 72 and 4 x 90 ones; the network's pose alone within
 5 degrees on 90 % of the 45-degree steps (the refined pose); the fused cloud's median distance to the mesh
 under 0.5 % of the size; against the classical pipeline on every step size as many
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scanalign.evaluate.methods import FLIP_AVERAGED_SUFFIX
 from scanalign.evaluate.network_steps import WITHIN_DEG, NetworkStep, within_pct
 from scanalign.evaluate.pairs import PairRecord
 from scanalign.evaluate.report import (
@@ -61,30 +63,40 @@ def benchmark_targets(records: Sequence[PairRecord], sequences: Sequence[Sequenc
 
 
 def network_targets(records: Sequence[PairRecord]) -> list[TargetCheck]:
-    """Issue 4's targets on the pair records (the methods net-3step, net-procrustes)."""
+    """Issue 4's targets on the pair records: for the network's poses as `align` takes
+    them (net-3step, net-procrustes) and, where measured, averaged over the image flips
+    (the -flipavg methods)."""
+    checks = []
+    for suffix, label in (("", ""), (FLIP_AVERAGED_SUFFIX, ", flip-averaged")):
+        checks += _network_checks(records, f"net-3step{suffix}", f"net-procrustes{suffix}", label)
+    return checks
+
+
+def _network_checks(records: Sequence[PairRecord], three_step: str, procrustes: str,
+                    label: str) -> list[TargetCheck]:
     lo, hi = NETWORK_ANGLES_DEG
     mid = [r for r in records if r.light == "inconsistent" and lo <= r.angle_deg <= hi]
     consistent = [r for r in records if r.light == "consistent"]
     checks = []
-    if mid and _has(mid, "net-3step"):
+    if mid and _has(mid, three_step):
         # A failed pair (infinite AE) counts as the worst, as in the tables.
-        ae = float(np.median([_errors(r, "net-3step").ae_cube for r in mid]))
-        checks.append(_at_most(4, f"3 Step AE (unit cube, median), inconsistent light, "
+        ae = float(np.median([_errors(r, three_step).ae_cube for r in mid]))
+        checks.append(_at_most(4, f"3 Step AE (unit cube, median){label}, inconsistent light, "
                                   f"{lo:g}-{hi:g} deg pairs (n={len(mid)})", ae, PAPER_AE_INCONSISTENT, 4))
-    if mid and _has(mid, "net-3step") and _has(mid, "net-procrustes"):
-        hits = [min(_errors(r, "net-3step").rre_deg, _errors(r, "net-procrustes").rre_deg) < WITHIN_DEG
+    if mid and _has(mid, three_step) and _has(mid, procrustes):
+        hits = [min(_errors(r, three_step).rre_deg, _errors(r, procrustes).rre_deg) < WITHIN_DEG
                 for r in mid]
         pct = 100.0 * float(np.mean(hits))
-        checks.append(TargetCheck(4, f"better of 3 Step and Procrustes within {WITHIN_DEG:g} deg, "
-                                     f"same pairs, % (at least {WITHIN_PCT:g})",
+        checks.append(TargetCheck(4, f"better of 3 Step and Procrustes{label} within {WITHIN_DEG:g} "
+                                     f"deg, same pairs, % (at least {WITHIN_PCT:g})",
                                   f"{pct:.1f}", pct >= WITHIN_PCT))
-    if consistent and _has(consistent, "net-3step"):
-        ae = float(np.median([_errors(r, "net-3step").ae_cube for r in consistent]))
-        checks.append(_at_most(4, f"3 Step AE (unit cube, median), consistent light, all "
+    if consistent and _has(consistent, three_step):
+        ae = float(np.median([_errors(r, three_step).ae_cube for r in consistent]))
+        checks.append(_at_most(4, f"3 Step AE (unit cube, median){label}, consistent light, all "
                                   f"steps (n={len(consistent)})", ae, PAPER_AE_CONSISTENT, 4))
-    if _has(records, "net-3step"):
-        seconds = float(np.mean([_outcome(r, "net-3step").seconds for r in records]))
-        checks.append(_at_most(4, "inference of one pair (network pass, s)", seconds,
+    if _has(records, three_step):
+        seconds = float(np.mean([_outcome(r, three_step).seconds for r in records]))
+        checks.append(_at_most(4, f"inference of one pair (network pass{label}, s)", seconds,
                                MAX_INFERENCE_S, 3, strict=True))
     return checks
 

@@ -13,6 +13,7 @@ import torch
 
 from scanalign.errors import InputError
 from scanalign.geometry.transforms import make_transform
+from scanalign.net.flips import NO_FLIPS, Flip, flip_averaged
 from scanalign.net.flow2pose import POSE_OUTPUTS
 from scanalign.net.weights import load_weights, read_metadata
 from scanalign.preprocess import flow_to_full, prepare_pair
@@ -86,17 +87,19 @@ class NetworkPoseEstimator:
         self.size = _network_size(path, read_metadata(path))
         self.device = torch.device(device)
 
-    def estimate(self, view0: View, view1: View) -> NetworkEstimate:
-        return self.estimate_pairs([(view0, view1)])[0]
+    def estimate(self, view0: View, view1: View, flips: tuple[Flip, ...] = NO_FLIPS) -> NetworkEstimate:
+        return self.estimate_pairs([(view0, view1)], flips=flips)[0]
 
     def estimate_pairs(self, pairs: Sequence[tuple[View, View]],
-                       on_pass: Callable[[int, int], None] | None = None) -> list[NetworkEstimate]:
+                       on_pass: Callable[[int, int], None] | None = None,
+                       flips: tuple[Flip, ...] = NO_FLIPS) -> list[NetworkEstimate]:
         """One estimate per pair (view0, view1), the pairs run PAIRS_PER_PASS at a time;
-        on_pass(pairs done, pairs in all) after each pass."""
+        on_pass(pairs done, pairs in all) after each pass. flips: the poses averaged over
+        these image flips (net.flips; the refined pose's passes run unflipped)."""
         estimates = []
         for start in range(0, len(pairs), PAIRS_PER_PASS):
             chunk = pairs[start:start + PAIRS_PER_PASS]
-            for (view0, view1), (poses, flow) in zip(chunk, self._forward(chunk), strict=True):
+            for (view0, view1), (poses, flow) in zip(chunk, self._forward(chunk, flips), strict=True):
                 estimates.append(NetworkEstimate(poses, flow, view0.mask, self._refiner(view0, view1)))
             if on_pass is not None:
                 on_pass(len(estimates), len(pairs))
@@ -109,9 +112,10 @@ class NetworkPoseEstimator:
         return refine
 
     @torch.no_grad()
-    def _forward(self, pairs: Sequence[tuple[View, View]]) -> list[tuple[dict[str, np.ndarray], np.ndarray]]:
-        """One batched pass: per pair, the poses per method name and the flow F01
-        (H, W, 2) at the full resolution of its views."""
+    def _forward(self, pairs: Sequence[tuple[View, View]], flips: tuple[Flip, ...] = NO_FLIPS,
+                 ) -> list[tuple[dict[str, np.ndarray], np.ndarray]]:
+        """One batched pass: per pair, the poses per method name (averaged over `flips`)
+        and the flow F01 (H, W, 2) at the full resolution of its views."""
         prepared = [prepare_pair(view0, view1, self.size) for view0, view1 in pairs]
 
         def both(name: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -120,7 +124,9 @@ class NetworkPoseEstimator:
             return tuple(v.contiguous(memory_format=torch.channels_last) for v in (t[:, 0], t[:, 1]))
 
         (i0, i1), (n0, n1), (v0, v1), (m0, m1) = map(both, ("image", "normals", "vertices", "mask"))
-        out = self.model(i0, i1, n0, n1, v0, v1, m0, m1, backward_flow=True)
+        inputs = (i0, i1, n0, n1, v0, v1, m0, m1)
+        out = (self.model(*inputs, backward_flow=True) if flips == NO_FLIPS
+               else flip_averaged(self.model, *inputs, flips=flips))
         results = []
         for k, (pair, (view0, _)) in enumerate(zip(prepared, pairs, strict=True)):
             poses = {}

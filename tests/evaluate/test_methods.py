@@ -14,6 +14,7 @@ from scanalign.evaluate.methods import (
     run_method,
     sift_ransac,
 )
+from scanalign.net.flips import NO_FLIPS
 from scanalign.register.network import NetworkEstimate
 from scanalign.scan import View
 from tests.conftest import sphere_view
@@ -39,7 +40,8 @@ def context(view: View | None = None) -> PairContext:
 def test_the_default_set():
     assert METHOD_NAMES == ("net-1step", "net-3step", "net-procrustes", "net-refined",
                             "net-1step+icp", "net-3step+icp", "net-procrustes+icp",
-                            "net-refined+icp", "scanalign", "fpfh-ransac+icp", "icp",
+                            "net-refined+icp", "net-3step-flipavg", "net-procrustes-flipavg",
+                            "scanalign", "fpfh-ransac+icp", "icp",
                             "sift-ransac", "sift-ransac+icp")
 
 
@@ -79,7 +81,7 @@ class SlowRefinement:
     def __init__(self):
         self.refinements = 0
 
-    def estimate(self, view0: View, view1: View) -> NetworkEstimate:
+    def estimate(self, view0: View, view1: View, flips=NO_FLIPS) -> NetworkEstimate:
         poses = {name: np.eye(4) for name in ("1step", "3step", "procrustes")}
         return NetworkEstimate(poses, np.zeros((*view0.shape, 2)), view0.mask, self._refine)
 

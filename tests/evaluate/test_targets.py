@@ -56,6 +56,21 @@ def test_network_targets_fail_past_the_thresholds():
     assert not consistent.met and not inference.met
 
 
+def test_flip_averaged_poses_get_their_own_rows():
+    plain = [record("inconsistent", 45.0, (9.0, 0.040), 9.0), record("consistent", 45.0, (2.0, 0.030), 2.0)]
+    flipped = [dataclasses.replace(r, outcomes=r.outcomes + (
+        MethodOutcome("net-3step-flipavg", errors(3.0, 0.030), 0.3),
+        MethodOutcome("net-procrustes-flipavg", errors(9.0, 0.05), 0.3))) for r in plain]
+    assert len(network_targets(plain)) == 4
+    checks = network_targets(flipped)
+    assert len(checks) == 8 and all("flip-averaged" in c.target for c in checks[4:])
+    assert [c.met for c in checks[:3]] == [False, False, False]   # the plain poses
+    ae, best, consistent, inference = checks[4:]
+    assert ae.measured == "0.0300" and ae.met and best.measured == "100.0"
+    assert consistent.measured == "0.0300" and not consistent.met
+    assert inference.measured == "0.300" and inference.met
+
+
 def test_align_targets(sequence_evaluation):
     n = sequence_evaluation.n_views   # a 4-view, 90-degree turntable
 

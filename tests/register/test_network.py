@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from scanalign.net.flips import ALL_FLIPS, NO_FLIPS
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.weights import save_weights
 from scanalign.pipeline import AlignOptions, align_sequence
@@ -78,7 +79,8 @@ def test_prepared_pairs_run_no_second_pass(tiny_estimator, monkeypatch):
     hypotheses.prepare(pairs[:2])
     passes = []
     forward = tiny_estimator._forward
-    monkeypatch.setattr(tiny_estimator, "_forward", lambda chunk: passes.append(len(chunk)) or forward(chunk))
+    monkeypatch.setattr(tiny_estimator, "_forward",
+                        lambda chunk, *flips: passes.append(len(chunk)) or forward(chunk, *flips))
     first = hypotheses(*pairs[0])
     assert passes == [] and [h.name for h in first] == ["net-procrustes", "net-3step"]
     assert np.allclose(first[0].start_pose(), tiny_estimator.estimate(*pairs[0]).poses["procrustes"],
@@ -87,6 +89,22 @@ def test_prepared_pairs_run_no_second_pass(tiny_estimator, monkeypatch):
     hypotheses(*pairs[2])  # not prepared: runs alone
     hypotheses(*pairs[0])  # taken once: runs again
     assert passes == [1, 1]
+
+
+def test_flip_averaged_poses_come_from_one_pass_and_the_refinement_runs_unflipped(
+        tiny_estimator, monkeypatch):
+    (view0, view1), = _pairs(2)
+    passes = []
+    forward = tiny_estimator._forward
+    monkeypatch.setattr(tiny_estimator, "_forward",
+                        lambda chunk, flips=NO_FLIPS: passes.append(flips) or forward(chunk, flips))
+    averaged = tiny_estimator.estimate(view0, view1, ALL_FLIPS)
+    assert passes == [ALL_FLIPS]
+    for name in ("3step", "procrustes"):
+        R = averaged.poses[name][:3, :3]
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.linalg.det(R) > 0
+    averaged.pose(REFINED)
+    assert len(passes) > 1 and all(flips == NO_FLIPS for flips in passes[1:])
 
 
 def test_align_batches_the_odometry_pairs(tiny_estimator):
