@@ -22,7 +22,8 @@ from scanalign.scan import View
 
 REFINE_PASSES = 3
 """Re-estimations after the first pose: the first on the whole of view 0, the others on
-view 0 cut to the reprojection's support (see `refine_by_reprojection`)."""
+view 0 cut to the reprojection's support (see `refine_by_reprojection`, where three
+passes measured better than two: UCC against UC)."""
 CONVERGED_DEG = 0.25
 """A residual rotation below this ends the passes: another would not move the pose."""
 MAX_SLOPE = 10.0
@@ -87,7 +88,10 @@ def _background(view: View, shape: tuple[int, int]) -> np.ndarray:
 
 
 def restrict_to(view: View, keep: np.ndarray) -> View:
-    """`view` with depth and normals only where `keep` (H, W) bool is set; its image as is."""
+    """`view` with depth and normals only where `keep` (H, W) bool is set; its image as is.
+    Raises ValueError for a `keep` of another shape."""
+    if keep.shape != view.shape:
+        raise ValueError(f"keep has shape {keep.shape}, the view {view.shape}")
     return dataclasses.replace(view, depth=np.where(keep, view.depth, 0).astype(np.float32),
                                normals=np.where(keep[..., None], view.normals, 0).astype(np.float32))
 
@@ -97,8 +101,10 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
     """T_1_from_0 (4, 4) re-estimated `passes` times: view 1 reprojected into camera 0
     at the current pose, one_pass(view0, reprojected) -> the residual T_seen_from_0,
     composed as T <- T @ residual. The first pass sees all of view 0, the later ones
-    only its pixels that the reprojection covers. Stops early when the residual is below
-    CONVERGED_DEG or the reprojection keeps too little of view 1.
+    only its pixels that the reprojection covers (depth and normals; the image stays
+    whole, cutting it too is untried). Stops early when the residual is below
+    CONVERGED_DEG, or when the reprojection keeps too little of view 1 or the cut too
+    little of view 0.
 
     Why the cut, and why not at first: the part of view 0 that view 1 never saw reads to
     the network as motion (at the true pose it finds residuals of up to 13 degrees on
@@ -118,7 +124,13 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
         seen = reproject_view(view1, invert(T), view0.K, view0.shape)
         if seen.mask.sum() < needed:
             break
-        residual = one_pass(view0 if k == 0 else restrict_to(view0, seen.mask), seen)
+        if k == 0:
+            residual = one_pass(view0, seen)
+        else:
+            cut = restrict_to(view0, seen.mask)
+            if cut.mask.sum() < needed:  # the reprojection has moved off view 0's object
+                break
+            residual = one_pass(cut, seen)
         T = T @ residual
         # Rotation alone decides: a residual shift comes with a residual turn here, since
         # the network's poses err mostly in rotation.

@@ -1,5 +1,6 @@
 """Reprojection of a view into another camera, and re-estimation on it."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -7,7 +8,13 @@ from scanalign.geometry.transforms import invert
 from scanalign.register import ScanCloud
 from scanalign.register.icp import refine_icp
 from scanalign.register.options import IcpOptions
-from scanalign.reproject import range_image_mesh, refine_by_reprojection, reproject_view
+from scanalign.reproject import (
+    REFINE_PASSES,
+    range_image_mesh,
+    refine_by_reprojection,
+    reproject_view,
+    restrict_to,
+)
 from scanalign.scan import View
 from tests.register.scenes import cached_turntable, gt_T_1_from_0, intrinsics, perturbed, pose_errors
 
@@ -93,18 +100,38 @@ def test_passes_after_the_first_see_view0_only_where_the_reprojection_has_data(v
 
     def record(v0: View, seen: View) -> np.ndarray:
         given.append((v0, seen))
-        return turn if len(given) == 1 else np.eye(4)
+        return turn if len(given) < REFINE_PASSES else np.eye(4)
 
     refine_by_reprojection(view0, view1, T_gt, record)
-    assert len(given) == 2
-    (first, _), (cut, seen) = given
-    assert first is view0
+    assert len(given) == REFINE_PASSES == 3
+    (first, _), (cut, seen) = given[:2]
+    assert first is view0 and given[2][0] is not view0
     # A 30-degree step: view 0 shows surface that view 1 never saw, and it is cut away.
     assert cut.mask.sum() < 0.95 * view0.mask.sum()
     assert np.array_equal(cut.mask, view0.mask & seen.mask)
     assert not cut.normals[~cut.mask].any()
     assert np.array_equal(cut.depth[cut.mask], view0.depth[cut.mask])
     assert np.array_equal(cut.image, view0.image)
+
+
+def test_refinement_stops_when_the_cut_leaves_too_little_of_view0(views):
+    view0, view1 = views
+    T_gt = gt_T_1_from_0(view0, view1)
+    seen = reproject_view(view1, invert(T_gt), view0.K, view0.shape)
+    # View 0 kept only where view 1's reprojection is not (and 3 pixels off it).
+    apart = restrict_to(view0, cv2.dilate(seen.mask.astype(np.uint8), np.ones((7, 7), np.uint8)) == 0)
+    assert apart.mask.any()
+    turn = perturbed(np.eye(4), view0, 1.0)
+    calls = []
+
+    def one_pass(v0: View, seen: View) -> np.ndarray:
+        calls.append(v0)
+        return turn
+
+    refined = refine_by_reprojection(apart, view1, T_gt, one_pass)
+    # The first pass runs on the whole view; the cut for the second would hold no pixel.
+    assert len(calls) == 1 and calls[0] is apart
+    assert np.allclose(refined, T_gt @ turn)
 
 
 def _never(view0, seen):

@@ -53,7 +53,10 @@ def flip_averaged(model: Flow2PoseNet, image0: torch.Tensor, image1: torch.Tenso
                   flips: tuple[Flip, ...] = ALL_FLIPS) -> Flow2PoseOutput:
     """The model's output for a batch of pairs (inputs as `Flow2PoseNet.forward`, with
     the backward flow), its poses averaged over `flips` run as one batch; the flows and
-    validity are those of the first flip (the identity in ALL_FLIPS)."""
+    validity are those of the unflipped pair, which `flips` must start with.
+    Raises ValueError otherwise."""
+    if not flips or flips[0] != NO_FLIPS[0]:
+        raise ValueError(f"flips must start with the identity {NO_FLIPS[0]}, got {flips}")
     maps = (image0, image1, normals0, normals1, vertices0, vertices1, mask0, mask1)
     stacked = [torch.cat([flip_maps(m, f) for f in flips]).contiguous(memory_format=torch.channels_last)
                for m in maps]

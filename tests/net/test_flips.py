@@ -6,7 +6,7 @@ import torch
 
 from scanalign.net.flips import ALL_FLIPS, flip_averaged, flip_maps, mean_of_poses, unflip_pose
 from scanalign.net.pose import Pose
-from tests.net.helpers import pair_inputs, random_pose
+from tests.net.helpers import pair_inputs, random_pose, rotation_z
 from tests.net.test_flow2pose import small_model
 
 
@@ -31,10 +31,12 @@ def test_one_channel_maps_are_only_moved():
     assert torch.equal(flip_maps(image, (-1.0, -1.0, 1.0)), image.flip(2).flip(3))
 
 
-def test_the_mean_of_poses_is_a_rotation_between_them():
-    a = Pose(random_pose(1, seed=1)[0], torch.zeros(1, 3))
-    mean = mean_of_poses([a, a, a])
-    assert torch.allclose(mean.R, a.R, atol=1e-5)
+def test_the_mean_of_two_turns_either_way_is_none():
+    turn = rotation_z(20.0)
+    mean = mean_of_poses([Pose(turn, torch.tensor([[1.0, 0.0, 0.0]])),
+                          Pose(turn.transpose(1, 2), torch.tensor([[0.0, 3.0, 0.0]]))])
+    assert torch.allclose(mean.R, torch.eye(3)[None], atol=1e-6)
+    assert torch.allclose(mean.t, torch.tensor([[0.5, 1.5, 0.0]]))
 
 
 def _randomised_model():
@@ -44,6 +46,11 @@ def _randomised_model():
         if isinstance(m, torch.nn.Linear):
             torch.nn.init.normal_(m.weight, std=1.0)
     return model.eval()
+
+
+def test_flips_must_start_with_the_unflipped_pair():
+    with pytest.raises(ValueError, match="identity"):
+        flip_averaged(_randomised_model(), **pair_inputs(1, 16, 16), flips=ALL_FLIPS[1:])
 
 
 def test_the_average_over_the_flips_is_the_same_for_a_flipped_pair():

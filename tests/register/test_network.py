@@ -92,17 +92,25 @@ def test_prepared_pairs_run_no_second_pass(tiny_estimator, monkeypatch):
 
 
 def test_flip_averaged_poses_come_from_one_pass_and_the_refinement_runs_unflipped(
-        tiny_estimator, monkeypatch):
+        tmp_path, monkeypatch):
+    torch.manual_seed(0)
+    model = Flow2PoseNet(TINY_FLOW, TINY_POSE)
+    for m in model.pose_heads.modules():  # zero-initialised last layers: identity poses
+        if isinstance(m, torch.nn.Linear):
+            torch.nn.init.normal_(m.weight, std=1.0)
+    save_weights(model, tmp_path / "tiny.safetensors", {"size": "64x48"})
+    estimator = NetworkPoseEstimator(tmp_path / "tiny.safetensors")
     (view0, view1), = _pairs(2)
+    plain = estimator.estimate(view0, view1)
     passes = []
-    forward = tiny_estimator._forward
-    monkeypatch.setattr(tiny_estimator, "_forward",
+    forward = estimator._forward
+    monkeypatch.setattr(estimator, "_forward",
                         lambda chunk, flips=NO_FLIPS: passes.append(flips) or forward(chunk, flips))
-    averaged = tiny_estimator.estimate(view0, view1, ALL_FLIPS)
+    averaged = estimator.estimate(view0, view1, ALL_FLIPS)
     assert passes == [ALL_FLIPS]
-    for name in ("3step", "procrustes"):
-        R = averaged.poses[name][:3, :3]
-        assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.linalg.det(R) > 0
+    R = averaged.poses["3step"][:3, :3]
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.linalg.det(R) > 0
+    assert not np.allclose(R, plain.poses["3step"][:3, :3], atol=1e-3)
     averaged.pose(REFINED)
     assert len(passes) > 1 and all(flips == NO_FLIPS for flips in passes[1:])
 
