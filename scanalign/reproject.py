@@ -107,9 +107,10 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
     little of view 0.
 
     Why the cut, and why not at first: the part of view 0 that view 1 never saw reads to
-    the network as motion (at the true pose it finds residuals of up to 13 degrees on
-    the benchmark's 45-degree steps, 0.6-3.4 on the cut view 0); but from a start far
-    off, a view 0 cut to the reprojection's silhouette looks aligned whatever the pose.
+    the network as motion (at the true pose, on 8 of the benchmark's 45-degree steps, it
+    found residuals of up to 18.6 degrees, and at most 4.3 on the cut view 0, better on 7
+    of the 8); but from a start far off, a view 0 cut to the reprojection's silhouette
+    looks aligned whatever the pose.
     The network alone within 5 degrees on the benchmark's clean 45 / 72 / 90-degree
     turntable steps (shipped weights), by the passes' kinds (U uncut, C cut): UU 81.2 /
     36 / 20 %, CC 88.8 / 50 / 25, CCC 88.8 / 50 / 30, UCC 87.5 / 54 / 22.5; `align` on
