@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import torch
 
-from scanalign.geometry.torch_ops import nearest_rotation
 from scanalign.net.flow2pose import Flow2PoseNet, Flow2PoseOutput
-from scanalign.net.pose import Pose
+from scanalign.net.pose import Pose, mean_pose
 
 Flip = tuple[float, float, float]
 """The signs (x, y, z) a flip puts on camera-frame coordinates; z is never flipped."""
@@ -41,11 +40,6 @@ def unflip_pose(pose: Pose, flip: Flip) -> Pose:
     return Pose(signs[:, None] * pose.R * signs[None, :], signs * pose.t)
 
 
-def mean_of_poses(poses: list[Pose]) -> Pose:
-    """The rotation nearest the mean of the rotations (chordal mean), the mean translation."""
-    return Pose(nearest_rotation(sum(p.R for p in poses)), sum(p.t for p in poses) / len(poses))
-
-
 @torch.no_grad()
 def flip_averaged(model: Flow2PoseNet, image0: torch.Tensor, image1: torch.Tensor,
                   normals0: torch.Tensor, normals1: torch.Tensor, vertices0: torch.Tensor,
@@ -53,20 +47,21 @@ def flip_averaged(model: Flow2PoseNet, image0: torch.Tensor, image1: torch.Tenso
                   flips: tuple[Flip, ...] = ALL_FLIPS) -> Flow2PoseOutput:
     """The model's output for a batch of pairs (inputs as `Flow2PoseNet.forward`, with
     the backward flow), its poses averaged over `flips` run as one batch; the flows and
-    validity are those of the unflipped pair, which `flips` must start with.
-    Raises ValueError otherwise."""
+    validity are those of the unflipped pair, which `flips` must start with (NO_FLIPS:
+    the model's output as it is). Raises ValueError otherwise."""
     if not flips or flips[0] != NO_FLIPS[0]:
         raise ValueError(f"flips must start with the identity {NO_FLIPS[0]}, got {flips}")
     maps = (image0, image1, normals0, normals1, vertices0, vertices1, mask0, mask1)
+    if flips == NO_FLIPS:
+        return model(*maps, backward_flow=True)
     stacked = [torch.cat([flip_maps(m, f) for f in flips]).contiguous(memory_format=torch.channels_last)
                for m in maps]
     out = model(*stacked, backward_flow=True)
     batch = image0.shape[0]
 
     def averaged(pose: Pose) -> Pose:
-        parts = [unflip_pose(Pose(pose.R[k * batch:(k + 1) * batch], pose.t[k * batch:(k + 1) * batch]), f)
-                 for k, f in enumerate(flips)]
-        return mean_of_poses(parts)
+        return mean_pose(*(unflip_pose(Pose(R, t), f) for R, t, f
+                           in zip(pose.R.split(batch), pose.t.split(batch), flips, strict=True)))
 
     first = slice(0, batch)
     return Flow2PoseOutput(out.flow[first], [f[first] for f in out.flows], out.strides,

@@ -39,10 +39,10 @@ class Pose:
         return Pose(R_t, -(R_t @ self.t[:, :, None])[:, :, 0])
 
 
-def mean_pose(a: Pose, b: Pose) -> Pose:
-    """The mean of two poses of a batch: the rotation nearest (a.R + b.R) / 2 (chordal
+def mean_pose(*poses: Pose) -> Pose:
+    """The mean of poses of a batch: the rotation nearest the mean of their R (chordal
     mean), the mean translation."""
-    return Pose(nearest_rotation(a.R + b.R), (a.t + b.t) / 2)
+    return Pose(nearest_rotation(sum(p.R for p in poses)), sum(p.t for p in poses) / len(poses))
 
 
 class PoseRegressor(nn.Module):

@@ -124,9 +124,7 @@ class NetworkPoseEstimator:
             return tuple(v.contiguous(memory_format=torch.channels_last) for v in (t[:, 0], t[:, 1]))
 
         (i0, i1), (n0, n1), (v0, v1), (m0, m1) = map(both, ("image", "normals", "vertices", "mask"))
-        inputs = (i0, i1, n0, n1, v0, v1, m0, m1)
-        out = (self.model(*inputs, backward_flow=True) if flips == NO_FLIPS
-               else flip_averaged(self.model, *inputs, flips=flips))
+        out = flip_averaged(self.model, i0, i1, n0, n1, v0, v1, m0, m1, flips=flips)
         results = []
         for k, (pair, (view0, _)) in enumerate(zip(prepared, pairs, strict=True)):
             poses = {}

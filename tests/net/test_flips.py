@@ -4,8 +4,8 @@ flips does not change when the pair itself is flipped."""
 import pytest
 import torch
 
-from scanalign.net.flips import ALL_FLIPS, flip_averaged, flip_maps, mean_of_poses, unflip_pose
-from scanalign.net.pose import Pose
+from scanalign.net.flips import ALL_FLIPS, flip_averaged, flip_maps, unflip_pose
+from scanalign.net.pose import Pose, mean_pose
 from tests.net.helpers import pair_inputs, random_pose, rotation_z
 from tests.net.test_flow2pose import small_model
 
@@ -33,8 +33,8 @@ def test_one_channel_maps_are_only_moved():
 
 def test_the_mean_of_two_turns_either_way_is_none():
     turn = rotation_z(20.0)
-    mean = mean_of_poses([Pose(turn, torch.tensor([[1.0, 0.0, 0.0]])),
-                          Pose(turn.transpose(1, 2), torch.tensor([[0.0, 3.0, 0.0]]))])
+    mean = mean_pose(Pose(turn, torch.tensor([[1.0, 0.0, 0.0]])),
+                     Pose(turn.transpose(1, 2), torch.tensor([[0.0, 3.0, 0.0]])))
     assert torch.allclose(mean.R, torch.eye(3)[None], atol=1e-6)
     assert torch.allclose(mean.t, torch.tensor([[0.5, 1.5, 0.0]]))
 
