@@ -52,6 +52,10 @@ def train_command(
         help="Share of the first steps in which the pose losses do not reach the flow.")] = 0.5,
     freeze_flow: Annotated[bool, typer.Option(
         help="Train the pose heads only: INV-Net keeps the weights of --init.")] = False,
+    reprojected_fraction: Annotated[float, typer.Option(
+        help="Share of the training samples shown as reprojected pairs: view 1 rendered into "
+             "camera 0 at a pose off by a small random residual, the input of the refined "
+             "pose's passes.")] = 0.0,
 ) -> None:
     """Train INV-Net and the pose heads (launch with torchrun for several processes)."""
     from scanalign.errors import InputError
@@ -62,6 +66,8 @@ def train_command(
         raise InputError("--steps and --batch-size must be positive")
     if curriculum_start < 0 or not 0 <= curriculum_fraction <= 1 or not 0 <= detach_fraction <= 1:
         raise InputError("--curriculum-start must be >= 0, the fractions in [0, 1]")
+    if not 0 <= reprojected_fraction <= 1:
+        raise InputError(f"--reprojected-fraction {reprojected_fraction}: must be in [0, 1]")
     _check_options(lr=lr, val_every=val_every, val_pairs=val_pairs, train_pairs=train_pairs,
                    checkpoint_minutes=checkpoint_minutes, workers=workers, threads=threads,
                    device=device, out=out)
@@ -81,7 +87,7 @@ def train_command(
                       resume=resume, init=init, device=device,
                       curriculum_start_deg=curriculum_start or None,
                       curriculum_fraction=curriculum_fraction, detach_fraction=detach_fraction,
-                      freeze_flow=freeze_flow)
+                      freeze_flow=freeze_flow, reprojected_fraction=reprojected_fraction)
     with make_progress() as progress:
         run = train(cfg, ProgressCallback(progress))
     console.print(f"trained {steps} steps; weights in {run / 'best.safetensors'} and "

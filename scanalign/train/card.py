@@ -194,6 +194,14 @@ def _flow_training(cfg: dict) -> str:
             f"{int(cfg['detach_fraction'] * 100)} % of the steps")
 
 
+def _reprojected(cfg: dict) -> str:
+    fraction = cfg.get("reprojected_fraction", 0.0)
+    if not fraction:
+        return ""
+    return (f"; {fraction * 100:g} % of the samples reprojected pairs (view 1 rendered into "
+            "camera 0 at a small residual pose, the refined pose's input)")
+
+
 def card_markdown(card: dict, benchmark: str = "") -> str:
     """The card as a README: how the weights were made and what they measured."""
     dataset, cfg, val = card["dataset"], card["train_config"], card["validation_at_best_step"]
@@ -207,7 +215,7 @@ def card_markdown(card: dict, benchmark: str = "") -> str:
         "## How they were made", "", "```", *card["commands"], "```", "",
         f"- data: {counts}; train split `{json.dumps(train_split)}`",
         f"- network resolution {card['network_size']}, batch {cfg['batch_size']}, peak lr {cfg['lr']}, "
-        f"seed {cfg['seed']}, {_flow_training(cfg)}; {_curriculum(cfg)}",
+        f"seed {cfg['seed']}, {_flow_training(cfg)}; {_curriculum(cfg)}{_reprojected(cfg)}",
         f"- steps trained: {card['steps_trained']}; these weights are the best validation at step "
         f"{card['best_step']} (lowest 3 Step AE on {cfg['val_pairs']} test pairs of unseen objects)",
         f"- wall time: {card['wall_time_s'] / 3600:.2f} h on {card['machine']['cpus']} CPU cores "

@@ -15,6 +15,7 @@ from scanalign.io.pairs import read_pair
 from scanalign.io.views import read_view_meta
 from scanalign.preprocess import flow_to_network, prepare_pair
 from scanalign.scan import FlowField, PairScene
+from scanalign.train.reprojected import reprojected_pair
 
 NETWORK_INPUTS = ("image0", "image1", "normals0", "normals1", "vertices0", "vertices1",
                   "mask0", "mask1")
@@ -76,16 +77,20 @@ class PairDataset(Dataset):
     """The pair scenes of one split of a dataset folder, as network samples.
 
     With `swap_views`, indices n .. 2n - 1 are the scenes with their views swapped, which
-    doubles the pairs and balances the direction of rotation.
+    doubles the pairs and balances the direction of rotation. With a
+    `reprojected_fraction`, that share of the samples (drawn per index from `seed`, so
+    the same every epoch and on resume) become reprojected pairs (train/reprojected.py);
+    their step angle stays the scene's for the curriculum.
     """
 
     def __init__(self, root: Path, split: str, size: tuple[int, int], limit: int | None = None,
-                 swap_views: bool = False):
+                 swap_views: bool = False, reprojected_fraction: float = 0.0, seed: int = 0):
         self.scenes = list_scenes(Path(root), split)[:limit]
         if not self.scenes:
             raise InputError(f"{Path(root) / split}: holds no pair scenes (00000/, 00001/, ...)")
         self.size = size
         self.swap_views = swap_views
+        self.reprojected_fraction, self.seed = reprojected_fraction, seed
 
     def __len__(self) -> int:
         return len(self.scenes) * (2 if self.swap_views else 1)
@@ -95,6 +100,10 @@ class PairDataset(Dataset):
         pair = read_pair(self.scenes[scene_index])
         if index >= len(self.scenes):
             pair = swapped(pair)
+        if self.reprojected_fraction > 0:
+            rng = np.random.default_rng((self.seed, index))
+            if rng.random() < self.reprojected_fraction:
+                pair = reprojected_pair(pair, rng)
         try:
             sample = pair_to_sample(pair, self.size)
         except InputError as err:

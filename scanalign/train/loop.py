@@ -56,6 +56,7 @@ class TrainConfig:
     resume: bool = False
     init: Path | None = None
     freeze_flow: bool = False
+    reprojected_fraction: float = 0.0
     device: str = "auto"
     flow: InvNetConfig = field(default_factory=InvNetConfig)
     pose: PoseNetConfig = field(default_factory=PoseNetConfig)
@@ -114,7 +115,8 @@ class Trainer:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.train_set = PairDataset(cfg.data, "train", cfg.size, limit=cfg.train_pairs,
-                                     swap_views=True)
+                                     swap_views=True, reprojected_fraction=cfg.reprojected_fraction,
+                                     seed=cfg.seed)
         self.val_set = _optional_val_set(cfg)
         # Without a curriculum the angles do not matter: skip reading every data JSON.
         angles = (self.train_set.step_angles_deg() if cfg.curriculum_start_deg is not None

@@ -23,6 +23,15 @@ def test_card_is_built_from_the_run_files(tiny_dataset, tmp_path):
     text = card_markdown(card, "| a | b |")
     assert "scanalign train --steps 2" in text and card["sha256"] in text and text.endswith("| a | b |\n")
     assert card["initialised_from"] == [] and "fine-tuned" not in text
+    assert "reprojected" not in text
+
+
+def test_card_says_which_share_of_the_samples_was_reprojected(tiny_dataset, tmp_path):
+    run = train(tiny_config(tiny_dataset, tmp_path / "run", steps=2, val_every=2,
+                            reprojected_fraction=0.5))
+    card = build_card(run, ["scanalign train --reprojected-fraction 0.5"])
+    assert card["train_config"]["reprojected_fraction"] == 0.5
+    assert "50 % of the samples reprojected pairs" in card_markdown(card)
 
 
 def test_card_of_a_fine_tuning_run_names_its_parent(tiny_dataset, tmp_path):

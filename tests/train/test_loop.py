@@ -156,6 +156,7 @@ def test_train_cli_refuses_a_malformed_scene(tiny_dataset, tmp_path):
     ("--device", "cuda:1", "--device cuda:1: expected one of auto, cpu, cuda"),
     ("--size", "16x16", "--size 16x16: the network needs at least 32 pixels each way"),
     ("--checkpoint-minutes", "-2", "--checkpoint-minutes -2.0: must be 0"),
+    ("--reprojected-fraction", "1.5", "--reprojected-fraction 1.5: must be in [0, 1]"),
 ])
 def test_train_cli_refuses_bad_option_values(option, value, message, tiny_dataset, tmp_path):
     result = CliRunner().invoke(app, ["train", "--data", str(tiny_dataset), "--out",
