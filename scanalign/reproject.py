@@ -60,13 +60,14 @@ def range_image_mesh(view: View) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def reproject_view(view: View, T_camera_from_view: np.ndarray, K: np.ndarray,
-                   shape: tuple[int, int]) -> View:
+                   shape: tuple[int, int], threads: int = 0) -> View:
     """`view`'s surface as a camera with intrinsics K (3, 3) and image `shape` (H, W)
-    would see it, that camera's frame given by X_camera = T_camera_from_view X_view."""
+    would see it, that camera's frame given by X_camera = T_camera_from_view X_view.
+    threads: ray-casting threads (0: all cores; a data-loading worker takes 1)."""
     vertices, faces, pixels = range_image_mesh(view)
     R = T_camera_from_view[:3, :3]
     normals = view.normals.reshape(-1, 3)[pixels] @ R.T
-    caster = MeshCaster(apply(T_camera_from_view, vertices), faces, nthreads=0, normals=normals)
+    caster = MeshCaster(apply(T_camera_from_view, vertices), faces, nthreads=threads, normals=normals)
     height, width = shape
     hits = caster.cast(np.zeros(3), pixel_rays(K, height, width).reshape(-1, 3))
     hit = hits.hit.reshape(shape)
@@ -96,6 +97,14 @@ def restrict_to(view: View, keep: np.ndarray) -> View:
                                normals=np.where(keep[..., None], view.normals, 0).astype(np.float32))
 
 
+def pixels_needed(view0: View, view1: View) -> float:
+    """Fewest pixels a reprojection of view 1 into camera 0 (and view 0 cut to it) must
+    keep to be worth a pass: MIN_SEEN_FRACTION of view 1's pixel count as camera 0 would
+    image the object at the same range."""
+    focal_ratio = np.sqrt(np.linalg.det(view0.K[:2, :2]) / np.linalg.det(view1.K[:2, :2]))
+    return max(MIN_SEEN_FRACTION * int(view1.mask.sum()) * focal_ratio ** 2, 1.0)
+
+
 def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
                            one_pass: OnePass, passes: int = REFINE_PASSES) -> np.ndarray:
     """T_1_from_0 (4, 4) re-estimated `passes` times: view 1 reprojected into camera 0
@@ -118,9 +127,7 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
     (170/170 and 132/170), while CC and CCC lost a 90-degree sequence and 3 views of the
     72-degree sensor set."""
     T = np.asarray(T_1_from_0, np.float64)
-    # View 1's pixel count as camera 0 would image the object at the same range.
-    focal_ratio = np.sqrt(np.linalg.det(view0.K[:2, :2]) / np.linalg.det(view1.K[:2, :2]))
-    needed = max(MIN_SEEN_FRACTION * int(view1.mask.sum()) * focal_ratio ** 2, 1.0)
+    needed = pixels_needed(view0, view1)
     for k in range(passes):
         seen = reproject_view(view1, invert(T), view0.K, view0.shape)
         if seen.mask.sum() < needed:

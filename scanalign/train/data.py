@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, get_worker_info
 
 from scanalign.errors import InputError
 from scanalign.geometry.transforms import relative_pose, rotation_angle_deg
@@ -100,11 +100,14 @@ class PairDataset(Dataset):
         pair = read_pair(self.scenes[scene_index])
         if index >= len(self.scenes):
             pair = swapped(pair)
-        if self.reprojected_fraction > 0:
-            rng = np.random.default_rng((self.seed, index))
-            if rng.random() < self.reprojected_fraction:
-                pair = reprojected_pair(pair, rng)
         try:
+            if self.reprojected_fraction > 0:
+                # Seeds must be non-negative here; the same draw for any seed >= 0.
+                rng = np.random.default_rng((self.seed % 2 ** 32, index))
+                if rng.random() < self.reprojected_fraction:
+                    # One ray-casting thread in a loader worker: the others train.
+                    threads = 1 if get_worker_info() is not None else 0
+                    pair = reprojected_pair(pair, rng, threads=threads)
             sample = pair_to_sample(pair, self.size)
         except InputError as err:
             raise InputError(f"{self.scenes[scene_index]}: {err}") from None

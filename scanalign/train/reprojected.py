@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 
 from scanalign.geometry.transforms import axis_angle_to_matrix, invert, make_transform, relative_pose
-from scanalign.reproject import reproject_view, restrict_to
+from scanalign.reproject import pixels_needed, reproject_view, restrict_to
 from scanalign.scan import FlowField, PairScene, View
 
 MAX_RESIDUAL_DEG = 20.0
@@ -45,7 +45,8 @@ def random_residual(view0: View, rng: np.random.Generator) -> np.ndarray:
 
 def rigid_flow(source: View, T_target_from_source: np.ndarray, target: View
                ) -> tuple[FlowField, FlowField]:
-    """Sparse and dense flow from `source` to `target` for a rigid motion (4, 4).
+    """Sparse and dense flow (H, W, 2) of `source`'s pixels to `target` for a rigid motion
+    X_target = T_target_from_source X_source (4, 4), with their validity (H, W).
 
     Dense: every source pixel with depth that lands in front of the target camera.
     Sparse: those that land inside the target image on a pixel whose measured range
@@ -72,10 +73,12 @@ def rigid_flow(source: View, T_target_from_source: np.ndarray, target: View
             FlowField(np.where(dense[..., None], flow, 0), dense))
 
 
-def reprojected_pair(pair: PairScene, rng: np.random.Generator) -> PairScene:
+def reprojected_pair(pair: PairScene, rng: np.random.Generator, threads: int = 0) -> PairScene:
     """(view 0, possibly cut, and view 1 reprojected at a random residual) with their
     flows and the residual as the pose: the seen view's extrinsics are the residual
-    composed onto view 0's. Returns the pair unchanged when view 0 has no pixels."""
+    composed onto view 0's. As in the refinement, the reprojection and the cut must keep
+    `pixels_needed`: else the pair comes back unchanged (no reprojection) or uncut.
+    threads: ray-casting threads (0: all cores)."""
     view0, view1 = pair.view0, pair.view1
     if not view0.mask.any():
         return pair
@@ -83,14 +86,17 @@ def reprojected_pair(pair: PairScene, rng: np.random.Generator) -> PairScene:
     T_true = relative_pose(view0.R, view0.t, view1.R, view1.t)
     # The estimate the refinement would hold: T_est @ residual = T_true.
     T_estimate = T_true @ invert(residual)
-    seen = reproject_view(view1, invert(T_estimate), view0.K, view0.shape)
+    seen = reproject_view(view1, invert(T_estimate), view0.K, view0.shape, threads=threads)
+    needed = pixels_needed(view0, view1)
+    cut = rng.random() < CUT_PROBABILITY
+    if seen.mask.sum() < needed:  # an empty view would give NaN poses in the loss
+        return pair
     T_seen_from_world = residual @ make_transform(view0.R, view0.t)
     seen = dataclasses.replace(seen, R=T_seen_from_world[:3, :3], t=T_seen_from_world[:3, 3],
                                light_pos=view1.light_pos)
-    if rng.random() < CUT_PROBABILITY and (view0.mask & seen.mask).any():
+    if cut and (view0.mask & seen.mask).sum() >= needed:
         view0 = restrict_to(view0, seen.mask)
     flow01, dense01 = rigid_flow(view0, residual, seen)
     flow10, dense10 = rigid_flow(seen, invert(residual), view0)
-    return PairScene(view0, seen, flow01, flow10, dense01, dense10,
-                     extra={**pair.extra, "reprojected": True})
+    return PairScene(view0, seen, flow01, flow10, dense01, dense10, extra=pair.extra)
 

@@ -1,11 +1,14 @@
 """Reprojected training pairs: labels that agree with the views, drawn deterministically."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from scanalign.geometry.transforms import invert, relative_pose, rotation_angle_deg
 from scanalign.io.dataset import list_scenes
 from scanalign.io.pairs import read_pair
+from scanalign.reproject import refine_by_reprojection, restrict_to
 from scanalign.train.data import PairDataset
 from scanalign.train.reprojected import MAX_RESIDUAL_DEG, reprojected_pair, rigid_flow
 from tests.train.conftest import SIZE
@@ -27,41 +30,47 @@ def test_rigid_flow_at_the_true_pose_is_the_rendered_flow(pair):
 
 
 def test_a_reprojected_pairs_pose_and_flow_match_its_views(pair):
-    for seed in range(6):
+    angles, cut = [], []
+    for seed in range(8):
         rep = reprojected_pair(pair, np.random.default_rng(seed))
         residual = relative_pose(rep.view0.R, rep.view0.t, rep.view1.R, rep.view1.t)
-        assert rotation_angle_deg(residual[:3, :3]) <= MAX_RESIDUAL_DEG + 1e-6
+        angles.append(rotation_angle_deg(residual[:3, :3]))
         # View 0's kept pixels are its own (the cut only removes some).
         assert not (rep.view0.mask & ~pair.view0.mask).any()
+        cut.append(rep.view0.mask.sum() < pair.view0.mask.sum())
         valid = rep.flow01.valid
         assert valid.sum() > 0.3 * rep.view0.mask.sum()
-        # The labelled correspondence is the same surface point: view 0's point moved by
-        # the residual lies on the reprojected view's ray through the flow's target.
+        # The labelled correspondence is the same surface: view 0's normal turned by the
+        # residual is the reprojected view's normal at the flow's target (the labels'
+        # visibility test reads ranges only).
         ys, xs = np.nonzero(valid)
-        moved = rep.view0.vertices()[valid] @ residual[:3, :3].T + residual[:3, 3]
-        target = (np.stack([xs, ys], 1) + rep.flow01.flow[valid])
-        col, row = np.rint(target).astype(int).T
-        measured = rep.view1.vertices()[row, col]
-        gap = np.linalg.norm(moved - measured, axis=1) / np.linalg.norm(moved, axis=1)
-        assert np.median(gap) < 0.01
+        col, row = np.rint(np.stack([xs, ys], 1) + rep.flow01.flow[valid]).astype(int).T
+        turned = rep.view0.normals[valid] @ residual[:3, :3].T
+        cosine = np.sum(turned * rep.view1.normals[row, col], axis=1)
+        assert np.median(cosine) > np.cos(np.deg2rad(5))
+    assert max(angles) <= MAX_RESIDUAL_DEG + 1e-6 and max(angles) > 5
+    assert any(cut) and not all(cut)
 
 
-def test_the_reprojected_view_is_view_1_seen_from_near_camera_0(pair):
-    rep = reprojected_pair(pair, np.random.default_rng(0))
-    # Its points, taken back to view 1's frame, lie on view 1's rays at view 1's range.
+def test_a_reprojected_pair_is_what_the_refinement_would_show_the_network(pair):
+    """At the estimate T_true @ residual^-1, refine_by_reprojection's pass gets the same
+    reprojected view, and composing the residual gives the true pose."""
     T_true = relative_pose(pair.view0.R, pair.view0.t, pair.view1.R, pair.view1.t)
-    residual = relative_pose(rep.view0.R, rep.view0.t, rep.view1.R, rep.view1.t)
-    T_1_from_seen = T_true @ invert(residual)
-    in_view1 = rep.view1.points().astype(np.float64) @ T_1_from_seen[:3, :3].T + T_1_from_seen[:3, 3]
-    uv = in_view1 @ pair.view1.K.T
-    col, row = np.rint(uv[:, :2] / uv[:, 2:]).astype(int).T
-    h, w = pair.view1.shape
-    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    ranges = pair.view1.depth[row[inside], col[inside]]
-    found = np.linalg.norm(in_view1[inside], axis=1)
-    hit = ranges > 0
-    assert hit.mean() > 0.9
-    assert np.median(np.abs(ranges[hit] - found[hit]) / ranges[hit]) < 0.01
+    for seed in range(4):
+        rep = reprojected_pair(pair, np.random.default_rng(seed))
+        residual = relative_pose(rep.view0.R, rep.view0.t, rep.view1.R, rep.view1.t)
+        shown = []
+        T = refine_by_reprojection(pair.view0, pair.view1, T_true @ invert(residual),
+                                   lambda v0, seen, shown=shown: shown.append((v0, seen)) or np.eye(4),
+                                   passes=1)
+        np.testing.assert_allclose(T @ residual, T_true, atol=1e-9)
+        view0, seen = shown[0]
+        assert np.array_equal(seen.image, rep.view1.image) and np.array_equal(seen.depth, rep.view1.depth)
+        assert np.array_equal(seen.normals, rep.view1.normals)
+        # View 0 as the first pass sees it, or as the later passes cut it.
+        expected = view0 if rep.view0.mask.sum() == view0.mask.sum() else restrict_to(view0, seen.mask)
+        assert np.array_equal(rep.view0.depth, expected.depth)
+        assert np.array_equal(rep.view0.image, pair.view0.image)
 
 
 def test_the_dataset_draws_its_reprojected_samples_by_index(tiny_dataset):
@@ -74,9 +83,29 @@ def test_the_dataset_draws_its_reprojected_samples_by_index(tiny_dataset):
         assert all(torch_equal(a[k], d[k]) for k in a)
         assert all(torch_equal(b[k], c[k]) for k in b)
         assert not torch_equal(a["image1"], b["image1"])
-        angle = np.degrees(np.arccos(np.clip((np.trace(b["R_gt"].numpy()) - 1) / 2, -1, 1)))
-        assert angle <= MAX_RESIDUAL_DEG + 1e-3
+        assert rotation_angle_deg(b["R_gt"].double().numpy()) <= MAX_RESIDUAL_DEG + 1e-3
+
+
+def test_a_share_of_the_samples_is_reprojected(tiny_dataset):
+    plain = PairDataset(tiny_dataset, "train", SIZE, swap_views=True)
+    half = PairDataset(tiny_dataset, "train", SIZE, swap_views=True, reprojected_fraction=0.5)
+    changed = [not torch_equal(plain[i]["image1"], half[i]["image1"]) for i in range(len(plain))]
+    assert any(changed) and not all(changed)
 
 
 def torch_equal(a, b) -> bool:
     return a.shape == b.shape and bool((a == b).all())
+
+
+def test_a_reprojection_that_keeps_too_little_leaves_the_pair_as_it_is(pair):
+    # Every other pixel of every other row: no two neighbours, so no surface to render.
+    isolated = np.zeros(pair.view1.shape, bool)
+    isolated[::2, ::2] = True
+    sparse = dataclasses.replace(pair, view1=restrict_to(pair.view1, isolated & pair.view1.mask))
+    assert sparse.view1.mask.any()
+    assert reprojected_pair(sparse, np.random.default_rng(0)) is sparse
+
+
+def test_a_negative_seed_draws_reprojected_samples_too(tiny_dataset):
+    sample = PairDataset(tiny_dataset, "train", SIZE, reprojected_fraction=1.0, seed=-5)[0]
+    assert rotation_angle_deg(sample["R_gt"].double().numpy()) <= MAX_RESIDUAL_DEG + 1e-3
