@@ -22,10 +22,16 @@ from scanalign.reproject import refine_by_reprojection
 from scanalign.scan import View
 
 WEIGHTS_ENV = "SCANALIGN_WEIGHTS"
+REFINE_WEIGHTS_ENV = "SCANALIGN_REFINE_WEIGHTS"
 PAIRS_PER_PASS = 8
 """Pairs in one batched network pass: on 2 CPU cores a batch of 7 costs 47 ms a pair
 against 65 ms for one pair alone (160x128, with the backward flow)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights_train" / "flow2pose.safetensors"
+SHIPPED_REFINE_WEIGHTS = SHIPPED_WEIGHTS.with_name("refine.safetensors")
+"""The shipped weights' partner for the refined pose's passes: fine-tuned from them with
+half the samples reprojected pairs (run t). As the passes' network they bring the clean
+45-degree benchmark steps within 5 degrees from 87.5 to 90.0 %; as the first pose's
+they were worse (weights_train/README.md)."""
 REFINED = "refined"
 """The Procrustes pose re-estimated on view 1 reprojected at it (reproject.py)."""
 DEFAULT_HYPOTHESES = ("procrustes", "3step", REFINED)
@@ -40,6 +46,16 @@ FPFH + RANSAC had right and won 1)."""
 def default_weights() -> Path:
     """$SCANALIGN_WEIGHTS, else the weights shipped in weights_train/."""
     return Path(os.environ.get(WEIGHTS_ENV, SHIPPED_WEIGHTS))
+
+
+def refine_weights_for(weights: Path) -> Path:
+    """The weights of the refined pose's passes beside `weights`: $SCANALIGN_REFINE_WEIGHTS,
+    else for the shipped weights the shipped SHIPPED_REFINE_WEIGHTS, else `weights` itself."""
+    if os.environ.get(REFINE_WEIGHTS_ENV):
+        return Path(os.environ[REFINE_WEIGHTS_ENV])
+    if Path(weights).resolve() == SHIPPED_WEIGHTS and SHIPPED_REFINE_WEIGHTS.is_file():
+        return SHIPPED_REFINE_WEIGHTS
+    return Path(weights)
 
 
 @dataclass
@@ -81,10 +97,14 @@ class NetworkPoseEstimator:
 
     def __init__(self, weights: Path | None = None, device: str = "cpu"):
         path = Path(weights) if weights is not None else default_weights()
-        # Channels-last convolutions: 10 % faster on the CPU (7 pairs at 160x128 with
-        # the backward flow: 223 -> 200 ms on 2 cores), the flow the same to 5e-5 px.
-        self.model = load_weights(path, device=device).eval().to(memory_format=torch.channels_last)
+        self.model = _load(path, device)
         self.size = _network_size(path, read_metadata(path))
+        self.refine_path = refine_weights_for(path)
+        self.refine_model = self.model
+        if self.refine_path != path:
+            if _network_size(self.refine_path, read_metadata(self.refine_path)) != self.size:
+                raise InputError(f"{self.refine_path}: made for another network resolution than {path}")
+            self.refine_model = _load(self.refine_path, device)
         self.device = torch.device(device)
 
     def estimate(self, view0: View, view1: View, flips: tuple[Flip, ...] = NO_FLIPS) -> NetworkEstimate:
@@ -107,15 +127,18 @@ class NetworkPoseEstimator:
 
     def _refiner(self, view0: View, view1: View) -> Callable[[np.ndarray], np.ndarray]:
         def refine(T_1_from_0: np.ndarray) -> np.ndarray:
-            return refine_by_reprojection(view0, view1, T_1_from_0,
-                                          lambda a, b: self._forward([(a, b)])[0][0]["procrustes"])
+            return refine_by_reprojection(
+                view0, view1, T_1_from_0,
+                lambda a, b: self._forward([(a, b)], model=self.refine_model)[0][0]["procrustes"])
         return refine
 
     @torch.no_grad()
     def _forward(self, pairs: Sequence[tuple[View, View]], flips: tuple[Flip, ...] = NO_FLIPS,
+                 model: torch.nn.Module | None = None,
                  ) -> list[tuple[dict[str, np.ndarray], np.ndarray]]:
-        """One batched pass: per pair, the poses per method name (averaged over `flips`)
-        and the flow F01 (H, W, 2) at the full resolution of its views."""
+        """One batched pass of `model` (None: the first pose's): per pair, the poses per
+        method name (averaged over `flips`) and the flow F01 (H, W, 2) at the full
+        resolution of its views."""
         prepared = [prepare_pair(view0, view1, self.size) for view0, view1 in pairs]
 
         def both(name: str) -> tuple[torch.Tensor, torch.Tensor]:
@@ -124,7 +147,7 @@ class NetworkPoseEstimator:
             return tuple(v.contiguous(memory_format=torch.channels_last) for v in (t[:, 0], t[:, 1]))
 
         (i0, i1), (n0, n1), (v0, v1), (m0, m1) = map(both, ("image", "normals", "vertices", "mask"))
-        out = flip_averaged(self.model, i0, i1, n0, n1, v0, v1, m0, m1, flips=flips)
+        out = flip_averaged(model or self.model, i0, i1, n0, n1, v0, v1, m0, m1, flips=flips)
         results = []
         for k, (pair, (view0, _)) in enumerate(zip(prepared, pairs, strict=True)):
             poses = {}
@@ -158,6 +181,12 @@ class NetworkHypotheses:
         ready = self._ready.pop((id(view0), id(view1)), None)
         estimate = ready[2] if ready is not None else self.estimator.estimate(view0, view1)
         return estimate.hypotheses(self.methods)
+
+
+def _load(path: Path, device: str) -> torch.nn.Module:
+    # Channels-last convolutions: 10 % faster on the CPU (7 pairs at 160x128 with
+    # the backward flow: 223 -> 200 ms on 2 cores), the flow the same to 5e-5 px.
+    return load_weights(path, device=device).eval().to(memory_format=torch.channels_last)
 
 
 def _network_size(path: Path, metadata: dict[str, str]) -> tuple[int, int]:

@@ -1,13 +1,17 @@
 """NetworkEstimate: the refined pose is computed only when ICP starts from it, and only
 after FPFH + RANSAC; batched passes equal single ones; prepared pairs run no second pass."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
+from scanalign.errors import InputError
 from scanalign.net.flips import ALL_FLIPS, NO_FLIPS
 from scanalign.net.flow2pose import Flow2PoseNet
-from scanalign.net.weights import save_weights
+from scanalign.net.weights import save_weights, weights_sha256
 from scanalign.pipeline import AlignOptions, align_sequence
 from scanalign.register import network
 from scanalign.register.network import (
@@ -16,6 +20,7 @@ from scanalign.register.network import (
     NetworkHypotheses,
     NetworkPoseEstimator,
 )
+from scanalign.reproject import refine_by_reprojection
 from tests.evaluate.conftest import TINY_FLOW, TINY_POSE
 from tests.register.scenes import cached_turntable
 
@@ -91,21 +96,27 @@ def test_prepared_pairs_run_no_second_pass(tiny_estimator, monkeypatch):
     assert passes == [1, 1]
 
 
-def test_flip_averaged_poses_come_from_one_pass_and_the_refinement_runs_unflipped(
-        tmp_path, monkeypatch):
-    torch.manual_seed(0)
+def _randomised(path, seed: int):
+    """Tiny weights whose pose heads turn (zero-initialised last layers give identity)."""
+    torch.manual_seed(seed)
     model = Flow2PoseNet(TINY_FLOW, TINY_POSE)
-    for m in model.pose_heads.modules():  # zero-initialised last layers: identity poses
+    for m in model.pose_heads.modules():
         if isinstance(m, torch.nn.Linear):
             torch.nn.init.normal_(m.weight, std=1.0)
-    save_weights(model, tmp_path / "tiny.safetensors", {"size": "64x48"})
-    estimator = NetworkPoseEstimator(tmp_path / "tiny.safetensors")
+    save_weights(model, path, {"size": "64x48"})
+    return path
+
+
+def test_flip_averaged_poses_come_from_one_pass_and_the_refinement_runs_unflipped(
+        tmp_path, monkeypatch):
+    estimator = NetworkPoseEstimator(_randomised(tmp_path / "tiny.safetensors", 0))
     (view0, view1), = _pairs(2)
     plain = estimator.estimate(view0, view1)
     passes = []
     forward = estimator._forward
     monkeypatch.setattr(estimator, "_forward",
-                        lambda chunk, flips=NO_FLIPS: passes.append(flips) or forward(chunk, flips))
+                        lambda chunk, flips=NO_FLIPS, **kw:
+                        passes.append(flips) or forward(chunk, flips, **kw))
     averaged = estimator.estimate(view0, view1, ALL_FLIPS)
     assert passes == [ALL_FLIPS]
     R = averaged.poses["3step"][:3, :3]
@@ -113,6 +124,42 @@ def test_flip_averaged_poses_come_from_one_pass_and_the_refinement_runs_unflippe
     assert not np.allclose(R, plain.poses["3step"][:3, :3], atol=1e-3)
     averaged.pose(REFINED)
     assert len(passes) > 1 and all(flips == NO_FLIPS for flips in passes[1:])
+
+
+def test_the_refined_pose_runs_its_passes_on_the_refinement_weights(tmp_path, monkeypatch):
+    first = _randomised(tmp_path / "first.safetensors", 0)
+    other = _randomised(tmp_path / "other.safetensors", 1)
+    (view0, view1), = _pairs(2)
+    alone = NetworkPoseEstimator(first)
+    assert alone.refine_path == first and alone.refine_model is alone.model
+    monkeypatch.setenv(network.REFINE_WEIGHTS_ENV, str(other))
+    paired = NetworkPoseEstimator(first)
+    assert paired.refine_path == other
+    estimate = paired.estimate(view0, view1)
+    # The first poses are the first weights' own; the passes are the other weights'.
+    assert np.array_equal(estimate.poses["procrustes"], alone.estimate(view0, view1).poses["procrustes"])
+    passes_by_other = NetworkPoseEstimator(other)
+    expected = refine_by_reprojection(view0, view1, estimate.poses["procrustes"],
+                                      lambda a, b: passes_by_other._forward([(a, b)])[0][0]["procrustes"])
+    refined = estimate.pose(REFINED)
+    assert np.allclose(refined, expected, atol=1e-9)
+    assert not np.allclose(refined, alone.estimate(view0, view1).pose(REFINED), atol=1e-4)
+
+
+def test_refinement_weights_of_another_resolution_are_refused(tmp_path, monkeypatch):
+    first = _randomised(tmp_path / "first.safetensors", 0)
+    save_weights(Flow2PoseNet(TINY_FLOW, TINY_POSE), tmp_path / "big.safetensors", {"size": "96x64"})
+    monkeypatch.setenv(network.REFINE_WEIGHTS_ENV, str(tmp_path / "big.safetensors"))
+    with pytest.raises(InputError, match="big.safetensors: made for another network resolution"):
+        NetworkPoseEstimator(first)
+
+
+def test_the_shipped_weights_come_with_their_refinement_weights(monkeypatch):
+    monkeypatch.delenv(network.REFINE_WEIGHTS_ENV, raising=False)
+    assert network.refine_weights_for(network.SHIPPED_WEIGHTS) == network.SHIPPED_REFINE_WEIGHTS
+    estimator = NetworkPoseEstimator(network.SHIPPED_WEIGHTS)
+    assert estimator.refine_model is not estimator.model
+    assert network.refine_weights_for(Path("elsewhere.safetensors")) == Path("elsewhere.safetensors")
 
 
 def test_align_batches_the_odometry_pairs(tiny_estimator):
@@ -123,3 +170,11 @@ def test_align_batches_the_odometry_pairs(tiny_estimator):
     network_calls = [c for c in calls if c[0] == "network"]
     assert network_calls and network_calls[-1][1:3] == (3, 3)
     assert [c[0] for c in calls].index("network") < [c[0] for c in calls].index("pairwise")
+
+
+@pytest.mark.parametrize(("weights", "card"), [("flow2pose.safetensors", "card.json"),
+                                               ("refine.safetensors", "refine_card.json")])
+def test_each_shipped_weights_file_is_the_one_its_card_describes(weights, card):
+    folder = network.SHIPPED_WEIGHTS.parent
+    described = json.loads((folder / card).read_text())
+    assert weights_sha256(folder / weights) == described["sha256"]
