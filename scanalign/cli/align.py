@@ -48,7 +48,10 @@ def align_command(
     pose: PoseOption = PoseChoice.best,
     weights: Annotated[Path | None, typer.Option(help="Network weights (.safetensors); "
                                                  "default: $SCANALIGN_WEIGHTS, else the "
-                                                 "shipped weights_train/.")] = None,
+                                                 "shipped weights_train/. The refined pose's "
+                                                 "passes: $SCANALIGN_REFINE_WEIGHTS, else "
+                                                 "for the shipped weights refine.safetensors "
+                                                 "beside them, else these.")] = None,
     loop: LoopOption = None,
     skip_edges: SkipEdgesOption = False,
     turntable: TurntableOption = True,

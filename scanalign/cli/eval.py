@@ -45,7 +45,8 @@ def eval_command(
              "(averaged over the four image flips), scanalign, fpfh-ransac+icp, icp, sift-ransac, "
              "sift-ransac+icp.")] = None,
     weights: Annotated[Path | None, typer.Option(
-        help="Flow2PoseNet weights (default $SCANALIGN_WEIGHTS or the shipped ones).")] = None,
+        help="Flow2PoseNet weights (default $SCANALIGN_WEIGHTS or the shipped ones); the "
+             "refined pose's passes as in `align --weights`.")] = None,
     limit: Annotated[int | None, typer.Option(help="Evaluate the first N pairs only.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of every RANSAC and of mesh sampling.")] = 0,
     json_path: Annotated[Path | None, typer.Option(
