@@ -53,7 +53,7 @@ def refine_weights_for(weights: Path) -> Path:
     else for the shipped weights the shipped SHIPPED_REFINE_WEIGHTS, else `weights` itself."""
     if os.environ.get(REFINE_WEIGHTS_ENV):
         return Path(os.environ[REFINE_WEIGHTS_ENV])
-    if Path(weights).resolve() == SHIPPED_WEIGHTS and SHIPPED_REFINE_WEIGHTS.is_file():
+    if Path(weights).resolve() == SHIPPED_WEIGHTS.resolve() and SHIPPED_REFINE_WEIGHTS.is_file():
         return SHIPPED_REFINE_WEIGHTS
     return Path(weights)
 
@@ -147,7 +147,8 @@ class NetworkPoseEstimator:
             return tuple(v.contiguous(memory_format=torch.channels_last) for v in (t[:, 0], t[:, 1]))
 
         (i0, i1), (n0, n1), (v0, v1), (m0, m1) = map(both, ("image", "normals", "vertices", "mask"))
-        out = flip_averaged(model or self.model, i0, i1, n0, n1, v0, v1, m0, m1, flips=flips)
+        model = model if model is not None else self.model
+        out = flip_averaged(model, i0, i1, n0, n1, v0, v1, m0, m1, flips=flips)
         results = []
         for k, (pair, (view0, _)) in enumerate(zip(prepared, pairs, strict=True)):
             poses = {}

@@ -1,5 +1,6 @@
 """NetworkEstimate: the refined pose is computed only when ICP starts from it, and only
-after FPFH + RANSAC; batched passes equal single ones; prepared pairs run no second pass."""
+after FPFH + RANSAC; batched passes equal single ones; prepared pairs run no second pass;
+the refined pose's passes run on the refinement weights."""
 
 import json
 from pathlib import Path
@@ -157,7 +158,9 @@ def test_refinement_weights_of_another_resolution_are_refused(tmp_path, monkeypa
 def test_the_shipped_weights_come_with_their_refinement_weights(monkeypatch):
     monkeypatch.delenv(network.REFINE_WEIGHTS_ENV, raising=False)
     assert network.refine_weights_for(network.SHIPPED_WEIGHTS) == network.SHIPPED_REFINE_WEIGHTS
-    estimator = NetworkPoseEstimator(network.SHIPPED_WEIGHTS)
+    monkeypatch.delenv(network.WEIGHTS_ENV, raising=False)
+    estimator = NetworkPoseEstimator()  # the default: the shipped weights
+    assert estimator.refine_path == network.SHIPPED_REFINE_WEIGHTS
     assert estimator.refine_model is not estimator.model
     assert network.refine_weights_for(Path("elsewhere.safetensors")) == Path("elsewhere.safetensors")
 
