@@ -44,6 +44,7 @@ from scanalign.evaluate.run import recall_panels
 from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
 from scanalign.evaluate.targets import benchmark_targets, targets_table
 from scanalign.io.dataset import list_scenes
+from scanalign.register.network import refine_weights_for
 from scanalign.synth import PairOptions, Realism, render_dataset, render_sequence
 
 SENSOR = Realism(depth_noise=0.008, grazing_deg=70.0, dropout=0.05)
@@ -228,11 +229,20 @@ def command_line(config: BenchmarkConfig) -> str:
     return shlex.join(args)
 
 
+def weights_text(weights: str | None) -> str:
+    """Which weights made the figures: the first poses' and the refined pose's passes'."""
+    if not weights:
+        return "weights none"
+    refine = refine_weights_for(Path(weights))
+    passes = "the same" if refine == Path(weights) else str(refine)
+    return f"weights {weights}, refinement passes {passes}"
+
+
 def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     """results.md, results.json and recall.png in `config.out`; returns the markdown."""
     header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(result.sequences)} "
-              f"sequences ({_size_text(config.size)}, seed {config.seed}, weights "
-              f"{result.pairs.weights or 'none'}).\n\nReproduce: `{command_line(config)}`\n")
+              f"sequences ({_size_text(config.size)}, seed {config.seed}, "
+              f"{weights_text(result.pairs.weights)}).\n\nReproduce: `{command_line(config)}`\n")
     targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps)
     tables = [targets_table(targets), *pair_tables(result.pairs)]
     if result.sequences:

@@ -5,7 +5,8 @@ import math
 
 import pytest
 
-from scanalign.evaluate.benchmark import BenchmarkConfig, command_line, main, parse_args
+from scanalign.evaluate.benchmark import BenchmarkConfig, command_line, main, parse_args, weights_text
+from scanalign.register import network
 
 
 def test_command_line_round_trips(tmp_path):
@@ -80,3 +81,11 @@ def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, cap
     assert all("sensor" not in t["target"] for t in document["targets"])
     assert "--sensor-sequences 4x90x1" in document["command"]
     assert "--sensor-large-sequences 4x90x1 --sensor-large-size 96x72" in document["command"]
+
+
+def test_the_header_names_the_weights_of_the_refinement_passes(monkeypatch):
+    monkeypatch.delenv(network.REFINE_WEIGHTS_ENV, raising=False)
+    assert weights_text(None) == "weights none"
+    assert weights_text("mine.safetensors") == "weights mine.safetensors, refinement passes the same"
+    shipped = weights_text(str(network.SHIPPED_WEIGHTS))
+    assert shipped.endswith(f"refinement passes {network.SHIPPED_REFINE_WEIGHTS}")
