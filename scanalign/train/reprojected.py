@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from scanalign.geometry.transforms import axis_angle_to_matrix, invert, make_transform, relative_pose
+from scanalign.geometry.transforms import apply, axis_angle_to_matrix, invert, make_transform, relative_pose
 from scanalign.reproject import pixels_needed, reproject_view, restrict_to
 from scanalign.scan import FlowField, PairScene, View
 
@@ -54,7 +54,7 @@ def rigid_flow(source: View, T_target_from_source: np.ndarray, target: View
     """
     h, w = source.shape
     mask = source.mask
-    moved = source.points().astype(np.float64) @ T_target_from_source[:3, :3].T + T_target_from_source[:3, 3]
+    moved = apply(T_target_from_source, source.points().astype(np.float64))
     front = moved[:, 2] > 1e-9
     uv = (moved @ target.K.T)[:, :2] / np.where(front, moved[:, 2], 1.0)[:, None]
     ys, xs = np.nonzero(mask)
