@@ -630,7 +630,8 @@ class Provenance:
     """What made an alignment, recorded in its poses report: the scanalign version, the
     input, each view's depth file (view k of a recording is its k-th frame), the network
     poses that started ICP (`align --pose`), the weights file and its sha256 (None for
-    the classical pipeline), and the options that change the result."""
+    the classical pipeline), the weights of the refined pose's passes and their sha256
+    (None where no refined pose was asked for), and the options that change the result."""
 
     scanalign: str
     input: str
@@ -646,21 +647,25 @@ class Provenance:
     depth_scale: float | None
     depth_range: tuple[float | None, float | None] | None = None
     remove_plane: bool = False
+    refine_weights: str | None = None
+    refine_weights_sha256: str | None = None
 
     @classmethod
     def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
            options: AlignOptions, depth_scale: float | None,
-           isolation: Isolation | None = None) -> Provenance:
+           isolation: Isolation | None = None, refine_weights: Path | None = None) -> Provenance:
         """depth_scale: a recording's (None for a sequence folder); isolation: what of each
-        view was kept (None: all)."""
+        view was kept (None: all); refine_weights: the refined pose's (None: not asked for)."""
         from scanalign.net.weights import weights_sha256  # torch: only when asked
 
+        def named(path: Path | None) -> tuple[str | None, str | None]:
+            return (str(path), weights_sha256(path)) if path else (None, None)
+
         return cls(__version__, str(scans), tuple(str(Path(f).relative_to(scans)) for f in depth_files),
-                   pose, str(weights) if weights else None,
-                   weights_sha256(weights) if weights else None, options.loop, options.skip_edges,
+                   pose, *named(weights), options.loop, options.skip_edges,
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
                    depth_scale, isolation.window if isolation else None,
-                   bool(isolation and isolation.remove_plane))
+                   bool(isolation and isolation.remove_plane), *named(refine_weights))
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:

@@ -102,7 +102,7 @@ def align_command(
     for note in notes:
         warn(note)
     check_views(views, AlignOptions.min_valid_pixels, scans, depth_files, _kept(isolation))
-    estimator, weights_used = _estimator(weights, POSE_HYPOTHESES[pose])
+    estimator, weights_used, refine_used = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
                            skip_edges=skip_edges, strict=strict,
@@ -111,7 +111,8 @@ def align_command(
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     provenance = Provenance.of(scans, depth_files, pose.value, weights_used, options,
-                               depth_scale if is_rgbd_recording(scans) else None, isolation)
+                               depth_scale if is_rgbd_recording(scans) else None, isolation,
+                               refine_used)
     write_outputs(result, views, outputs, provenance)
     _summary(result, time.monotonic() - started, outputs)
 
@@ -137,11 +138,13 @@ def _kept(isolation) -> str:
 
 def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
     """(the network's hypotheses per pair (methods None: its default ones), its weights
-    file), or (no hypotheses, None) for methods empty: the classical pipeline."""
+    file, the refined pose's weights file or None where `methods` has no refined pose),
+    or (no hypotheses, None, None) for methods empty: the classical pipeline."""
     if methods == ():
-        return (lambda view0, view1: []), None
+        return (lambda view0, view1: []), None, None
     from scanalign.register.network import (
         DEFAULT_HYPOTHESES,
+        REFINED,
         NetworkHypotheses,
         NetworkPoseEstimator,
         default_weights,
@@ -150,7 +153,10 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
     path = weights if weights is not None else default_weights()
     if weights is None and not path.is_file():
         raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
-    return NetworkHypotheses(NetworkPoseEstimator(path), methods or DEFAULT_HYPOTHESES), path
+    estimator = NetworkPoseEstimator(path)
+    methods = methods or DEFAULT_HYPOTHESES
+    return (NetworkHypotheses(estimator, methods), path,
+            estimator.refine_path if REFINED in methods else None)
 
 
 def _joint_summary(joint) -> str:

@@ -59,6 +59,7 @@ def test_classical_align_writes_cloud_poses_and_preview(sequence, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.ply", "poses.json", "preview.png"]
     made_by = poses["provenance"]
     assert made_by["pose"] == "none" and made_by["weights"] is None
+    assert made_by["refine_weights"] is None
     assert made_by["view_files"] == [f"depth{k}.png" for k in range(8)]
 
 
@@ -72,6 +73,31 @@ def test_the_poses_report_names_the_weights_it_used(sequence, tmp_path, tiny_wei
     assert made_by["weights"] == str(tiny_weights)
     assert made_by["weights_sha256"] == weights_sha256(tiny_weights)
     assert (made_by["pose"], made_by["joint"], made_by["input"]) == ("best", False, str(sequence))
+    # Other weights than the shipped ones refine with themselves.
+    assert made_by["refine_weights"] == str(tiny_weights)
+    assert made_by["refine_weights_sha256"] == weights_sha256(tiny_weights)
+
+
+def test_the_poses_report_names_the_refinement_weights_only_where_a_refined_pose_was_asked_for(
+        sequence, tmp_path, tiny_weights, monkeypatch):
+    from scanalign.net.weights import weights_sha256
+    from scanalign.register.network import REFINE_WEIGHTS_ENV
+
+    other = tmp_path / "other.safetensors"
+    torch.manual_seed(1)
+    save_weights(Flow2PoseNet(TINY_FLOW, TINY_POSE), other, {"size": "64x48"})
+    monkeypatch.setenv(REFINE_WEIGHTS_ENV, str(other))
+    made_by = {}
+    for pose in ("best", "procrustes"):
+        report = tmp_path / f"{pose}.json"
+        result = _align(sequence, "-o", tmp_path / f"{pose}.ply", "--weights", tiny_weights,
+                        "--pose", pose, "--poses", report, "--no-joint")
+        assert result.exit_code == 0, result.output
+        made_by[pose] = json.loads(report.read_text())["provenance"]
+    assert made_by["best"]["refine_weights"] == str(other)
+    assert made_by["best"]["refine_weights_sha256"] == weights_sha256(other) != weights_sha256(tiny_weights)
+    assert made_by["procrustes"]["refine_weights"] is None
+    assert made_by["procrustes"]["refine_weights_sha256"] is None
 
 
 def test_network_weights_are_used_when_given(sequence, tmp_path, tiny_weights):
