@@ -20,10 +20,10 @@ from scanalign.geometry.raycast import MeshCaster
 from scanalign.geometry.transforms import apply, invert, rotation_angle_deg
 from scanalign.scan import View
 
-REFINE_PASSES = 3
+REFINE_PASSES = 4
 """Re-estimations after the first pose: the first on the whole of view 0, the others on
 view 0 cut to the reprojection's support (see `refine_by_reprojection`, where three
-passes measured better than two: UCC against UC)."""
+passes measured better than two, UCC against UC, and four better than three)."""
 CONVERGED_DEG = 0.25
 """A residual rotation below this ends the passes: another would not move the pose."""
 MAX_SLOPE = 10.0
@@ -125,7 +125,10 @@ def refine_by_reprojection(view0: View, view1: View, T_1_from_0: np.ndarray,
     36 / 20 %, CC 88.8 / 50 / 25, CCC 88.8 / 50 / 30, UCC 87.5 / 54 / 22.5; `align` on
     the benchmark's clean and sensor sets aligned as many views with UCC as with UU
     (170/170 and 132/170), while CC and CCC lost a 90-degree sequence and 3 views of the
-    72-degree sensor set."""
+    72-degree sensor set. On the refinement weights (`weights_train/refine.safetensors`)
+    a fourth pass, UCCC, was chosen on the 400 validation pairs (within 5 degrees 67.0 ->
+    69.0 %, median 0.93 -> 0.81 degrees; a fifth: 68.8 %) and confirmed on the clean
+    turntable steps: 90.0 / 54 / 25 -> 92.5 / 56 / 27.5 %."""
     T = np.asarray(T_1_from_0, np.float64)
     needed = pixels_needed(view0, view1)
     for k in range(passes):

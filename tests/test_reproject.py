@@ -103,7 +103,7 @@ def test_passes_after_the_first_see_view0_only_where_the_reprojection_has_data(v
         return turn if len(given) < REFINE_PASSES else np.eye(4)
 
     refine_by_reprojection(view0, view1, T_gt, record)
-    assert len(given) == REFINE_PASSES == 3
+    assert len(given) == REFINE_PASSES == 4
     (first, _), (cut, seen) = given[:2]
     assert first is view0 and given[2][0] is not view0
     # A 30-degree step: view 0 shows surface that view 1 never saw, and it is cut away.

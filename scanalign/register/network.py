@@ -38,7 +38,7 @@ DEFAULT_HYPOTHESES = ("procrustes", "3step", REFINED)
 """The network poses that start ICP, in the order register_pair tries them until one
 passes its verdict: Procrustes first (within 5 degrees on more benchmark pairs than
 3 Step), then 3 Step, then the refined pose as a last resort, after FPFH + RANSAC: it
-costs up to three more network passes, and on symmetric objects it can settle on a wrong twin
+costs up to four more network passes, and on symmetric objects it can settle on a wrong twin
 that passes the verdict (tried before FPFH + RANSAC, it lost 6 benchmark pairs that
 FPFH + RANSAC had right and won 1)."""
 
@@ -64,7 +64,7 @@ class NetworkEstimate:
     F01 (H, W, 2) at the views' full resolution with its validity (H, W).
 
     refine(T) -> T re-estimated on reprojected views; it gives the REFINED pose when
-    asked for (up to three more network passes, so not before).
+    asked for (up to four more network passes, so not before).
     """
 
     poses: dict[str, np.ndarray]

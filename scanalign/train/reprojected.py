@@ -24,7 +24,9 @@ MAX_RESIDUAL_DEG = 20.0
 MAX_RESIDUAL_SHIFT = 0.1
 """Largest residual translation, as a fraction of view 0's object radius."""
 CUT_PROBABILITY = 2 / 3
-"""Share of samples with view 0 cut to the reprojection: two of the three passes cut."""
+"""Share of samples with view 0 cut to the reprojection: two of the refinement's three
+passes cut when runs t and u were trained (three of four since; kept so that their
+commands still reproduce them)."""
 DEPTH_TOLERANCE = 0.01
 """A point counts as seen by the other view when its range there is within this
 fraction of the range the other view measured at its pixel."""
