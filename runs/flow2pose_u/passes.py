@@ -1,4 +1,4 @@
-"""Exploratory (session 17): pass trajectories of the refined pose (q's Procrustes first pose, up to 5 passes on the refinement weights, $SCANALIGN_REFINE_WEIGHTS to override), on the validation pairs or the clean benchmark steps. Run from the repository root: python runs/flow2pose_u/passes.py val|steps out.json; then analyse.py out.json
+"""Exploratory (session 17): pass trajectories of the refined pose (q's Procrustes first pose, up to 5 passes on the refinement weights, $SCANALIGN_REFINE_WEIGHTS to override), on the validation pairs or the clean benchmark steps. Run from the repository root: python runs/flow2pose_u/passes.py val|steps out.json; then analyse.py out.json"""
 import json, sys
 from pathlib import Path
 import numpy as np
@@ -20,7 +20,7 @@ def pairs():
             yield 'val', p.view0, p.view1
     else:
         for folder in sorted(Path('data/benchmark/sequences').iterdir()):
-            if '640' in folder.name or 'sensor' in folder.name or not folder.is_dir():
+            if "640" in folder.name or "sensor" in folder.name or not folder.is_dir():
                 continue
             views = read_sequence(folder).views
             for k in range(len(views)):
