@@ -29,9 +29,9 @@ against 65 ms for one pair alone (160x128, with the backward flow)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights_train" / "flow2pose.safetensors"
 SHIPPED_REFINE_WEIGHTS = SHIPPED_WEIGHTS.with_name("refine.safetensors")
 """The shipped weights' partner for the refined pose's passes: fine-tuned from them with
-half the samples reprojected pairs (run t). As the passes' network they bring the clean
-45-degree benchmark steps within 5 degrees from 87.5 to 90.0 %; as the first pose's
-they were worse (weights_train/README.md)."""
+half the samples reprojected pairs (run t). As the passes' network they brought the clean
+45-degree benchmark steps within 5 degrees from 87.5 to 90.0 % (three passes; 92.5 % with
+four); as the first pose's they were worse (weights_train/README.md)."""
 REFINED = "refined"
 """The Procrustes pose re-estimated on view 1 reprojected at it (reproject.py)."""
 DEFAULT_HYPOTHESES = ("procrustes", "3step", REFINED)
