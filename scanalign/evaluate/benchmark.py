@@ -6,7 +6,8 @@ pair draws its light mode), in angle ranges of 10-30, 30-60 and 60-100 degrees b
 turntable sequences of the test objects: 8 views 45 degrees apart, plus 5 views at 72
 and 4 views at 90 degrees, alternating inconsistent and consistent light; optionally the
 same sequences again as a depth sensor would see them (SENSOR), to show what noise and
-holes cost, at the set's size and at a depth camera's 640x480.
+holes cost, at the set's size and at a depth camera's 640x480; and clean sequences at
+640x480, for the time of a full-size sequence.
 
 Run: python -m scanalign.evaluate.benchmark [--out data/benchmark] [--pairs 240] ...
 (--help lists the options); the printed command reproduces the table exactly.
@@ -36,6 +37,7 @@ from scanalign.evaluate.report import (
     pipelines_table,
     report_json,
     sequences_table,
+    stage_times_table,
     to_markdown,
     write_markdown,
     write_report_json,
@@ -59,8 +61,10 @@ class BenchmarkConfig:
     """pairs: total pair scenes, split evenly over `ranges` ((min, max) degrees);
     sequences: (views, step_deg, count) turntable sets; sensor_sequences: sets of the same
     sequences (the same objects, light and seeds) seen with SENSOR's faults; size:
-    (width, height) px of every rendering; sensor_large_sequences: sensor sets rendered
-    at sensor_large_size instead, where the same noise spans several point spacings;
+    (width, height) px of every rendering; large_sequences: the same sets rendered at
+    large_size instead (a depth camera's frames, for the time `align` takes on them);
+    sensor_large_sequences: sensor sets rendered at large_size, where the same noise spans
+    several point spacings;
     weights: None = the default weights; methods: None = all."""
 
     out: Path = Path("data/benchmark")
@@ -70,7 +74,8 @@ class BenchmarkConfig:
     sensor_sequences: tuple[tuple[int, float, int], ...] = ()
     size: tuple[int, int] = (160, 128)
     sensor_large_sequences: tuple[tuple[int, float, int], ...] = ()
-    sensor_large_size: tuple[int, int] = (640, 480)
+    large_size: tuple[int, int] = (640, 480)
+    large_sequences: tuple[tuple[int, float, int], ...] = ()
     seed: int = 0
     workers: int = 2
     weights: Path | None = None
@@ -87,8 +92,8 @@ def sensor_title(size: str = "") -> str:
 class BenchmarkResult:
     """The evaluated pairs and sequences, the network alone on the sequences' steps
     (empty without weights), the sensor sets' sequences (at the set's size and large),
-    the network alone on the steps of the sensor sets at the set's size, and the seconds
-    each part took."""
+    the network alone on the steps of the sensor sets at the set's size, the seconds
+    each part took, and the clean sequences at the large size."""
 
     pairs: PairEvaluation
     sequences: tuple[SequenceEvaluation, ...]
@@ -98,6 +103,7 @@ class BenchmarkResult:
     sensor_sequences: tuple[SequenceEvaluation, ...] = ()
     sensor_large_sequences: tuple[SequenceEvaluation, ...] = ()
     sensor_network_steps: tuple[NetworkStep, ...] = ()
+    large_sequences: tuple[SequenceEvaluation, ...] = ()
 
 
 def pairs_per_range(config: BenchmarkConfig) -> int:
@@ -108,9 +114,9 @@ def pair_folders(config: BenchmarkConfig) -> list[Path]:
     return [config.out / f"pairs-{lo:g}-{hi:g}" for lo, hi in config.ranges]
 
 
-SEQUENCE_KINDS = ("clean", "sensor", "sensor-large")
-"""The kinds of turntable sets: as rendered, seen by SENSOR at the set's size, and seen
-by SENSOR at the large size."""
+SEQUENCE_KINDS = ("clean", "sensor", "sensor-large", "large")
+"""The kinds of turntable sets: as rendered, seen by SENSOR at the set's size, seen by
+SENSOR at the large size, and as rendered at the large size."""
 
 
 def _kind(config: BenchmarkConfig, kind: str):
@@ -118,8 +124,10 @@ def _kind(config: BenchmarkConfig, kind: str):
     return {"clean": (config.sequences, "", config.size, Realism()),
             "sensor": (config.sensor_sequences, "-sensor", config.size, SENSOR),
             "sensor-large": (config.sensor_large_sequences,
-                             f"-sensor-{_size_text(config.sensor_large_size)}",
-                             config.sensor_large_size, SENSOR)}[kind]
+                             f"-sensor-{_size_text(config.large_size)}",
+                             config.large_size, SENSOR),
+            "large": (config.large_sequences, f"-{_size_text(config.large_size)}",
+                      config.large_size, Realism())}[kind]
 
 
 def sequence_folders(config: BenchmarkConfig, kind: str = "clean") -> list[tuple[Path, int, float, int]]:
@@ -140,7 +148,7 @@ def render(config: BenchmarkConfig, progress=None) -> None:
                        config.workers, resume=True, progress=progress)
     for kind in SEQUENCE_KINDS:
         _, _, size, realism = _kind(config, kind)
-        sensor = kind != "clean"
+        sensor = realism != Realism()
         for folder, views, step, i in sequence_folders(config, kind):
             # A sensor sequence shares its seed, object and light with the clean one.
             seed = config.seed * 1000 + views * 100 + i
@@ -194,7 +202,8 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
         step for folder, *_ in sequence_folders(config, kind) for step in network_steps(folder, estimator))
         for kind in SEQUENCE_KINDS[:2]}
     return BenchmarkResult(pairs, tuple(sequences), steps["clean"], middle - start, seconds_sequences,
-                           sensor["sensor"], sensor["sensor-large"], steps["sensor"])
+                           sensor["sensor"], sensor["sensor-large"], steps["sensor"],
+                           sensor["large"])
 
 
 def _scanalign_and_classical(config: BenchmarkConfig, kind: str,
@@ -218,9 +227,12 @@ def command_line(config: BenchmarkConfig) -> str:
             "--sequences", _sets_text(config.sequences),
             *(["--sensor-sequences", _sets_text(config.sensor_sequences)]
               if config.sensor_sequences else []),
-            *(["--sensor-large-sequences", _sets_text(config.sensor_large_sequences),
-               "--sensor-large-size", _size_text(config.sensor_large_size)]
+            *(["--sensor-large-sequences", _sets_text(config.sensor_large_sequences)]
               if config.sensor_large_sequences else []),
+            *(["--large-sequences", _sets_text(config.large_sequences)]
+              if config.large_sequences else []),
+            *(["--large-size", _size_text(config.large_size)]
+              if config.sensor_large_sequences or config.large_sequences else []),
             "--size", _size_text(config.size), "--seed", str(config.seed)]
     if config.weights is not None:
         args += ["--weights", str(config.weights)]
@@ -243,7 +255,8 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(result.sequences)} "
               f"sequences ({_size_text(config.size)}, seed {config.seed}, "
               f"{weights_text(result.pairs.weights)}).\n\nReproduce: `{command_line(config)}`\n")
-    targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps)
+    targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps,
+                                result.large_sequences, _size_text(config.large_size))
     tables = [targets_table(targets), *pair_tables(result.pairs)]
     if result.sequences:
         tables += [pipelines_table(result.sequences), pair_methods_table(result.sequences),
@@ -252,10 +265,16 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
         tables.append(network_steps_table(result.network_steps))
     for evaluations, title in ((result.sensor_sequences, sensor_title()),
                                (result.sensor_large_sequences,
-                                sensor_title(_size_text(config.sensor_large_size)))):
+                                sensor_title(_size_text(config.large_size)))):
         if evaluations:
             tables += [pipelines_table(evaluations, title=title),
-                       sequences_table(evaluations, title=f"{title} (align)")]
+                       sequences_table(evaluations, title=f"{title} (align)"),
+                       stage_times_table(evaluations, title=f"{title}: time of each stage")]
+    if result.large_sequences:
+        title = f"Turntable sequences at {_size_text(config.large_size)}: scanalign against the classical pipeline"
+        tables += [pipelines_table(result.large_sequences, title=title),
+                   sequences_table(result.large_sequences, title=f"{title} (align)"),
+                   stage_times_table(result.large_sequences, title=f"{title}: time of each stage")]
     if result.sensor_network_steps:
         tables.append(network_steps_table(
             result.sensor_network_steps,
@@ -313,10 +332,14 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
                              "and normals from the depth, VIEWSxSTEPxCOUNT (default none).")
     parser.add_argument("--sensor-large-sequences", type=_sequences,
                         default=default.sensor_large_sequences,
-                        help="Sensor sets rendered at --sensor-large-size instead, "
+                        help="Sensor sets rendered at --large-size instead, "
                              "VIEWSxSTEPxCOUNT (default none).")
-    parser.add_argument("--sensor-large-size", type=_size, default=default.sensor_large_size,
-                        help="Image size of the large sensor sets, WIDTHxHEIGHT (default 640x480).")
+    parser.add_argument("--large-sequences", type=_sequences, default=default.large_sequences,
+                        help="Turntable sets rendered at --large-size, VIEWSxSTEPxCOUNT "
+                             "(default none): the time of full-size sequences.")
+    # --sensor-large-size: its name before the clean large sets shared it.
+    parser.add_argument("--large-size", "--sensor-large-size", type=_size, default=default.large_size,
+                        help="Image size of the large sets, WIDTHxHEIGHT (default 640x480).")
     parser.add_argument("--size", type=_size, default=default.size, help="Image size WIDTHxHEIGHT.")
     parser.add_argument("--seed", type=int, default=default.seed)
     parser.add_argument("--workers", type=int, default=default.workers, help="Rendering processes.")
@@ -325,8 +348,9 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
                         help=f"Comma-separated, default all: {', '.join(METHOD_NAMES)}.")
     args = parser.parse_args(argv)
     return BenchmarkConfig(args.out, args.pairs, args.ranges, args.sequences, args.sensor_sequences,
-                           args.size, args.sensor_large_sequences, args.sensor_large_size,
-                           args.seed, args.workers, args.weights, args.methods)
+                           args.size, args.sensor_large_sequences, args.large_size,
+                           args.large_sequences, args.seed, args.workers, args.weights,
+                           args.methods)
 
 
 def _print_progress(stage: str, done: int, total: int, status: str) -> None:

@@ -29,7 +29,7 @@ from scanalign.evaluate.pairs import PairEvaluation
 from scanalign.evaluate.sequences import SequenceEvaluation
 from scanalign.evaluate.summary import ALL, GroupSummary
 from scanalign.io.atomic import write_bytes, write_json
-from scanalign.pipeline import CHAIN_METHOD, FIXED_STEP_METHOD, TURNTABLE_METHOD
+from scanalign.pipeline import CHAIN_METHOD, FIXED_STEP_METHOD, TURNTABLE_METHOD, StageTimes
 from scanalign.register import GLOBAL_METHOD
 
 METHOD_FAMILIES = ("network", "FPFH + RANSAC", "turntable step", "chained odometry", "other")
@@ -216,6 +216,25 @@ def pipelines_table(evaluations: Sequence[SequenceEvaluation], within_deg: float
     return Table(title, columns, tuple(rows),
                  "view error: orientation error of a view's world pose after aligning the world "
                  "frames; a view left unaligned counts as infinite")
+
+
+def stage_times_table(evaluations: Sequence[SequenceEvaluation],
+                      title: str = "Turntable sequences: time of each stage") -> Table:
+    """Per turntable step and pipeline, over the sequences: the median seconds of reading
+    the views and of each stage of `align`, and of the two together (median and slowest).
+    Stages a pipeline does not run show 0."""
+    stages = [f.name for f in dataclasses.fields(StageTimes)]
+    rows = []
+    for (step, name), group in _by_step_and_pipeline(evaluations):
+        cells = [fmt(float(np.median([e.stage_seconds.get(stage, math.nan) for e in group])), 2)
+                 for stage in ("read", *stages)]
+        totals = [e.seconds_with_reading for e in group]
+        rows.append((f"{step:g}", name, str(len(group)), *cells,
+                     fmt(float(np.median(totals)), 2), fmt(float(np.max(totals)), 2)))
+    columns = ("step deg", "pipeline", "sequences", "read", *stages, "median total", "slowest total")
+    return Table(title, columns, tuple(rows),
+                 "seconds; read: the views from disk; total: reading and every stage of align "
+                 "(the network loaded beforehand, once per process)")
 
 
 def method_family(method: str) -> str:

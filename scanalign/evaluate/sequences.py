@@ -14,7 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from collections.abc import Sequence as SequenceABC
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +81,9 @@ class SequenceEvaluation:
     trajectory_chained: of the chained odometry (None: not known, for a poses report);
     surface: the fused cloud against
     object.ply (None without it); object_size and every length in scene units;
-    seconds: the time `align` took (NaN: not measured, for a poses report).
+    seconds: the time `align` took (NaN: not measured, for a poses report);
+    stage_seconds: "read" (the views from disk) and each stage of `align` (StageTimes'
+    names), empty where not measured.
     """
 
     folder: str
@@ -98,6 +100,12 @@ class SequenceEvaluation:
     surface: SurfaceErrors | None
     seconds: float
     warnings: tuple[str, ...]
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def seconds_with_reading(self) -> float:
+        """Reading the views and aligning them (NaN where either was not measured)."""
+        return self.stage_seconds.get("read", math.nan) + self.seconds
 
 
 @dataclass(frozen=True)
@@ -147,7 +155,9 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     trajectory .log), a damaged object.ply or a named weights file that is missing;
     RegistrationError when nothing aligns.
     """
+    started = time.perf_counter()
     sequence = read_scans(Path(folder), depth_scale, isolation)
+    read_seconds = time.perf_counter() - started
     check_sequence_ground_truth(sequence)
     # Read before the alignment: a damaged mesh is bad input, found before heavy work.
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
@@ -172,10 +182,13 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         result = align_sequence(sequence.views, options, hypotheses, progress)
     except RegistrationError as err:
         # A sequence that does not align is a measured failure, not the end of a benchmark.
-        return failed_alignment(sequence, name, time.perf_counter() - started,
-                                sequence.notes + warnings + (str(err),))
-    return measure_alignment(sequence, result, name, seed,
-                             sequence.notes + warnings + result.warnings, mesh)
+        failed = failed_alignment(sequence, name, time.perf_counter() - started,
+                                  sequence.notes + warnings + (str(err),))
+        return dataclasses.replace(failed, stage_seconds={"read": read_seconds})
+    measured = measure_alignment(sequence, result, name, seed,
+                                 sequence.notes + warnings + result.warnings, mesh)
+    return dataclasses.replace(measured, stage_seconds={"read": read_seconds,
+                                                        **measured.stage_seconds})
 
 
 def _classical_name(options: AlignOptions) -> str:
@@ -227,7 +240,8 @@ def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, s
     return _measure(sequence, result.T_world_from_view, result.T_world_chained, result.pairs,
                     result.cloud.points, size=result.object_size, world=result.world,
                     loop_closed=result.loop_closed, estimator=estimator, seconds=result.times.total,
-                    seed=seed, warnings=warnings, mesh=mesh)
+                    seed=seed, warnings=warnings, mesh=mesh,
+                    stage_seconds=dataclasses.asdict(result.times))
 
 
 def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
@@ -291,7 +305,8 @@ def _measure(sequence: Sequence, T_world_from_view: dict[int, np.ndarray],
              T_world_chained: dict[int, np.ndarray] | None, pairs: SequenceABC,
              cloud_points: np.ndarray, *, size: float, world: str, loop_closed: bool,
              estimator: str, seconds: float, seed: int, warnings: tuple[str, ...],
-             mesh: tuple[np.ndarray, np.ndarray] | None) -> SequenceEvaluation:
+             mesh: tuple[np.ndarray, np.ndarray] | None,
+             stage_seconds: dict[str, float] | None = None) -> SequenceEvaluation:
     """The SequenceEvaluation of world poses (and the chained ones, None when unknown),
     pairs (PairReport or ReportedPair: source, target, kind, method, registered, pruned,
     T_target_from_source (4, 4)) and the fused cloud's (N, 3) points, against the
@@ -316,7 +331,8 @@ def _measure(sequence: Sequence, T_world_from_view: dict[int, np.ndarray],
         folder=str(sequence.folder), n_views=len(views), aligned_views=tuple(sorted(T_world_from_view)),
         estimator=estimator, world=world, loop_closed=loop_closed, object_size=size, pairs=measured,
         trajectory=trajectory_errors(T_world_from_view, T_gt, size), trajectory_chained=chained,
-        drift=drift, surface=surface, seconds=seconds, warnings=tuple(warnings))
+        drift=drift, surface=surface, seconds=seconds, warnings=tuple(warnings),
+        stage_seconds=dict(stage_seconds or {}))
 
 
 def _relative_errors(views: list[View], source: int, target: int, T_target_from_source: np.ndarray,

@@ -10,7 +10,8 @@ Issue 5 (align): every view within 1 degree on 9 of 10
 8 x 45 sequences and on 8 of 10 5 x 72 and 4 x 90 ones; the network's pose alone within
 5 degrees on 90 % of the 45-degree steps (the refined pose); the fused cloud's median distance to the mesh
 under 0.5 % of the size; against the classical pipeline on every step size as many
-views within 1 degree, a lower median view error and less time.
+views within 1 degree, a lower median view error and less time; an 8-view sequence at
+640x480 aligned end to end in under 10 s (reading the views and every stage of `align`).
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ SEQUENCES_ALL_WITHIN = {45.0: 0.9, 72.0: 0.8, 90.0: 0.8}
 """Turntable step -> share of the sequences with every view within VIEW_WITHIN_DEG."""
 NETWORK_STEP_DEG = 45.0
 MESH_MEDIAN_PCT = 0.5
+LARGE_VIEWS = 8
+LARGE_MAX_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -56,10 +59,14 @@ class TargetCheck:
 
 
 def benchmark_targets(records: Sequence[PairRecord], sequences: Sequence[SequenceEvaluation],
-                      steps: Sequence[NetworkStep]) -> list[TargetCheck]:
+                      steps: Sequence[NetworkStep],
+                      large_sequences: Sequence[SequenceEvaluation] = (),
+                      large_size: str = "640x480") -> list[TargetCheck]:
     """Every target the given figures can decide (a part of the benchmark that was not
-    run, e.g. no sequences, gives none of its targets)."""
-    return [*network_targets(records), *align_targets(sequences, steps)]
+    run, e.g. no sequences, gives none of its targets); large_sequences: clean sequences
+    rendered at `large_size` (WIDTHxHEIGHT)."""
+    return [*network_targets(records), *align_targets(sequences, steps),
+            *large_targets(large_sequences, large_size)]
 
 
 def network_targets(records: Sequence[PairRecord]) -> list[TargetCheck]:
@@ -133,6 +140,24 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
     for step in sorted(set(network) & set(classical)):
         checks += _against_classical(step, network[step], classical[step])
     return checks
+
+
+def large_targets(sequences: Sequence[SequenceEvaluation], size: str) -> list[TargetCheck]:
+    """Issue 5's time target on the network's 8-view sequences at the large size: the
+    slowest, reading the views and aligning them; and that each was aligned (every view
+    within 1 degree), since a fast failure is no answer."""
+    ours = [e for e in sequences if e.estimator.startswith("network") and e.n_views == LARGE_VIEWS]
+    if not ours:
+        return []
+    slowest = max(e.seconds_with_reading for e in ours)
+    done = sum(all_views_within(e, VIEW_WITHIN_DEG) for e in ours)
+    label = f"{LARGE_VIEWS} x {turntable_step_deg(LARGE_VIEWS):g} deg at {size}"
+    return [
+        _at_most(5, f"{label}: slowest of {len(ours)} sequences, reading and aligning, s",
+                 slowest, LARGE_MAX_S, 1, strict=True),
+        TargetCheck(5, f"{label}: sequences with every view within {VIEW_WITHIN_DEG:g} deg "
+                       f"(all {len(ours)})", f"{done}/{len(ours)}", done == len(ours)),
+    ]
 
 
 def _against_classical(step: float, ours: list[SequenceEvaluation],

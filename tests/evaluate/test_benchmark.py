@@ -12,9 +12,14 @@ from scanalign.register import network
 def test_command_line_round_trips(tmp_path):
     config = BenchmarkConfig(out=tmp_path, pairs=8, ranges=((10.0, 20.0),),
                              sequences=((4, 90.0, 1),), sensor_sequences=((5, 72.0, 2),),
-                             size=(64, 48), seed=3, methods=("icp",))
+                             size=(64, 48), large_sequences=((8, 45.0, 1),), large_size=(96, 72),
+                             seed=3, methods=("icp",))
     args = command_line(config).split()[3:]
     assert parse_args(args) == config
+
+
+def test_the_large_size_keeps_its_earlier_name():
+    assert parse_args(["--sensor-large-size", "96x72"]).large_size == (96, 72)
 
 
 def test_toy_benchmark(tmp_path, capsys):
@@ -54,7 +59,7 @@ def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, cap
     out = tmp_path / "bench"
     argv = ["--out", str(out), "--pairs", "1", "--ranges", "20-40", "--sequences", "4x90x1",
             "--sensor-sequences", "4x90x1", "--sensor-large-sequences", "4x90x1",
-            "--sensor-large-size", "96x72", "--size", "64x48", "--workers", "1", "--methods", "icp"]
+            "--large-size", "96x72", "--size", "64x48", "--workers", "1", "--methods", "icp"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     clean, sensor, large = (out / "sequences" / name
@@ -80,7 +85,37 @@ def test_sensor_sets_are_the_same_sequences_seen_by_a_depth_sensor(tmp_path, cap
     # The issues' targets are the clean sequences' alone.
     assert all("sensor" not in t["target"] for t in document["targets"])
     assert "--sensor-sequences 4x90x1" in document["command"]
-    assert "--sensor-large-sequences 4x90x1 --sensor-large-size 96x72" in document["command"]
+    assert "--sensor-large-sequences 4x90x1 --large-size 96x72" in document["command"]
+
+
+def test_large_sets_time_each_stage_and_decide_the_time_target(tmp_path, capsys):
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--pairs", "1", "--ranges", "20-40", "--sequences", "8x45x1",
+            "--large-sequences", "8x45x1", "--large-size", "96x72", "--size", "64x48",
+            "--workers", "1", "--methods", "icp"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    clean, large = (out / "sequences" / name for name in ("8x45-00", "8x45-96x72-00"))
+    made = {f: json.loads((f / "sequence.json").read_text()) for f in (clean, large)}
+    assert made[clean]["object"] == made[large]["object"] and made[clean]["seed"] == made[large]["seed"]
+    assert tuple(made[large]["size"]) == (96, 72) and made[large]["realism"]["depth_noise"] == 0
+    assert list(large.glob("normal*.png"))  # clean: the rendered normals stay
+    assert "Turntable sequences at 96x72: scanalign against the classical pipeline" in printed
+    assert "Turntable sequences at 96x72: scanalign against the classical pipeline: time of each stage" in printed
+    document = json.loads((out / "results.json").read_text())
+    large_runs = document["evaluation"]["large_sequences"]
+    assert [r["folder"] for r in large_runs] == [str(large)] * 2  # network and classical
+    for run in large_runs:
+        stages = dict(run["stage_seconds"])
+        assert stages.pop("read") > 0
+        assert sum(stages.values()) == pytest.approx(run["seconds"], rel=1e-9)
+    targets = {t["target"]: t for t in document["targets"]}
+    time_target = next(t for name, t in targets.items() if name.startswith("8 x 45 deg at 96x72: slowest"))
+    network = next(r for r in large_runs if r["estimator"].startswith("network"))
+    slowest = network["seconds"] + network["stage_seconds"]["read"]
+    assert time_target["measured"] == f"{slowest:.1f}" and time_target["met"] == (slowest < 10)
+    assert any(name.startswith("8 x 45 deg at 96x72: sequences with every view") for name in targets)
+    assert "--large-sequences 8x45x1 --large-size 96x72" in document["command"]
 
 
 def test_the_header_names_the_weights_of_the_refinement_passes(monkeypatch):
