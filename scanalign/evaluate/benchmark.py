@@ -260,7 +260,7 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     tables = [targets_table(targets), *pair_tables(result.pairs)]
     if result.sequences:
         tables += [pipelines_table(result.sequences), pair_methods_table(result.sequences),
-                   sequences_table(result.sequences)]
+                   sequences_table(result.sequences), stage_times_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
     for evaluations, title in ((result.sensor_sequences, sensor_title()),
