@@ -5,10 +5,14 @@
   and the inverse mapping of a pose found in normalised space back to raw coordinates.
 - Object crop: both views cropped to one box around the union of their masks and resized
   to the network resolution, and the flow found there mapped back to full-res pixels.
+- Working resolution: views far larger than the network's input decimated by an integer
+  factor that keeps each object crop at least at the network resolution, for the work
+  (reprojection) that would otherwise run at the full resolution for nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -161,3 +165,31 @@ def prepare_pair(view0: View, view1: View, out_size: tuple[int, int],
         masks.append(mask[None].astype(np.float32))
     return NetworkPair(np.stack(images), np.stack(normals).astype(np.float32),
                        np.stack(vertices).astype(np.float32), np.stack(masks), crop, norm)
+
+
+def reduction_factor(views: list[View], out_size: tuple[int, int]) -> int:
+    """The largest integer factor the views can be decimated by with each one's object
+    crop still at least out_size = (width, height) pixels: 1 when a crop is smaller."""
+    factors = []
+    for view in views:
+        if not view.mask.any():
+            return 1
+        crop = object_crop([view.mask], out_size)
+        factors.append(min(crop.width / out_size[0], crop.height / out_size[1]))
+    return max(1, int(min(factors)))
+
+
+def decimated(view: View, factor: int) -> View:
+    """Every `factor`-th pixel of every row and column of the view's image, depth and
+    normals (no averaging: depths across an edge would mix into points on neither
+    surface), with the intrinsics of that grid: pixel (u, v) is old pixel
+    (factor u, factor v), so fx, fy, cx, cy scale by 1 / factor. Extrinsics are kept;
+    factor 1 returns the view itself."""
+    if factor == 1:
+        return view
+    K = np.asarray(view.K, np.float64).copy()
+    K[:2] /= factor
+    return dataclasses.replace(
+        view, image=np.ascontiguousarray(view.image[::factor, ::factor]),
+        depth=np.ascontiguousarray(view.depth[::factor, ::factor]),
+        normals=np.ascontiguousarray(view.normals[::factor, ::factor]), K=K)

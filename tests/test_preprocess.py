@@ -2,10 +2,12 @@ import numpy as np
 
 from scanalign.geometry.transforms import apply, make_transform, random_rotation
 from scanalign.preprocess import (
+    decimated,
     flow_to_full,
     flow_to_network,
     object_crop,
     prepare_pair,
+    reduction_factor,
     unit_cube_normalisation,
 )
 from tests.conftest import sphere_view
@@ -61,3 +63,26 @@ def test_prepared_pair_is_in_the_unit_cube_at_network_size():
     pts = pair.vertices.transpose(0, 2, 3, 1)[valid]
     assert 0.8 < (np.abs(pts).max(1) <= 0.45).mean() < 1.0
     assert not pair.vertices.transpose(0, 2, 3, 1)[~valid].any()
+
+
+def test_a_decimated_view_keeps_its_points_where_they_were():
+    view = sphere_view(width=120, height=90)
+    small = decimated(view, 3)
+    assert small.shape == (30, 40) and small.image.shape == (30, 40)
+    # Its intrinsics put every kept pixel's point where the full view had it.
+    assert np.allclose(small.vertices(), view.vertices()[::3, ::3], atol=1e-6)
+    assert np.array_equal(small.normals, view.normals[::3, ::3])
+    assert decimated(view, 1) is view
+
+
+def test_the_reduction_keeps_every_object_crop_at_least_at_network_size():
+    view = sphere_view(width=120, height=90)
+    crop = object_crop([view.mask], (20, 16))
+    factor = reduction_factor([view], (20, 16))
+    assert factor == int(min(crop.width / 20, crop.height / 16)) and factor >= 2
+    small = object_crop([decimated(view, factor).mask], (20, 16))
+    assert small.width >= 20 - 1 and small.height >= 16 - 1  # within a pixel of the grid
+    assert reduction_factor([view], (120, 90)) == 1  # a crop below the network size
+    empty = decimated(view, 1)
+    empty.depth = np.zeros_like(view.depth)
+    assert reduction_factor([view, empty], (20, 16)) == 1

@@ -222,19 +222,27 @@ def stage_times_table(evaluations: Sequence[SequenceEvaluation],
                       title: str = "Turntable sequences: time of each stage") -> Table:
     """Per turntable step and pipeline, over the sequences: the median seconds of reading
     the views and of each stage of `align`, and of the two together (median and slowest).
-    Stages a pipeline does not run show 0."""
+    Stages a pipeline does not run show 0; a run that aligned nothing has no stage times
+    (its time until it gave up counts in the totals only)."""
     stages = [f.name for f in dataclasses.fields(StageTimes)]
     rows = []
     for (step, name), group in _by_step_and_pipeline(evaluations):
-        cells = [fmt(float(np.median([e.stage_seconds.get(stage, math.nan) for e in group])), 2)
+        cells = [fmt(_median_of_measured([e.stage_seconds.get(stage, math.nan) for e in group]), 2)
                  for stage in ("read", *stages)]
         totals = [e.seconds_with_reading for e in group]
         rows.append((f"{step:g}", name, str(len(group)), *cells,
                      fmt(float(np.median(totals)), 2), fmt(float(np.max(totals)), 2)))
     columns = ("step deg", "pipeline", "sequences", "read", *stages, "median total", "slowest total")
     return Table(title, columns, tuple(rows),
-                 "seconds; read: the views from disk; total: reading and every stage of align "
-                 "(the network loaded beforehand, once per process)")
+                 "seconds, medians over the sequences (a stage over those that reached it); "
+                 "read: the views from disk; total: reading and every stage of align (the "
+                 "network loaded beforehand, once per process)")
+
+
+def _median_of_measured(values: list[float]) -> float:
+    """The median of the finite values; NaN when there are none."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.median(finite)) if finite else math.nan
 
 
 def method_family(method: str) -> str:

@@ -16,7 +16,7 @@ from scanalign.geometry.transforms import make_transform
 from scanalign.net.flips import NO_FLIPS, Flip, flip_averaged
 from scanalign.net.flow2pose import POSE_OUTPUTS
 from scanalign.net.weights import load_weights, read_metadata
-from scanalign.preprocess import flow_to_full, prepare_pair
+from scanalign.preprocess import decimated, flow_to_full, prepare_pair, reduction_factor
 from scanalign.register.pair import PoseHypothesis
 from scanalign.reproject import refine_by_reprojection
 from scanalign.scan import View
@@ -127,8 +127,11 @@ class NetworkPoseEstimator:
 
     def _refiner(self, view0: View, view1: View) -> Callable[[np.ndarray], np.ndarray]:
         def refine(T_1_from_0: np.ndarray) -> np.ndarray:
+            # The passes see the views at their network crops only: reprojecting at a
+            # depth camera's full resolution cast 16 times the rays for the same input.
+            factor = reduction_factor([view0, view1], self.size)
             return refine_by_reprojection(
-                view0, view1, T_1_from_0,
+                decimated(view0, factor), decimated(view1, factor), T_1_from_0,
                 lambda a, b: self._forward([(a, b)], model=self.refine_model)[0][0]["procrustes"])
         return refine
 

@@ -15,6 +15,7 @@ from scanalign.evaluate.report import (
     report_json,
     sequence_tables,
     sequences_table,
+    stage_times_table,
     to_jsonable,
     to_markdown,
 )
@@ -124,6 +125,25 @@ def test_pipelines_table_counts_views_within_one_degree(sequence_evaluation):
     assert rows["network"][3] == f"{n}/{n}" and rows["network"][4] == "1/1"
     assert rows["classical"][3] == f"{n - 2}/{n}" and rows["classical"][4] == "0/1"
     assert rows["network"][0] == f"{360 / n:g}"
+
+
+def test_stage_times_table_takes_medians_and_the_slowest_total(sequence_evaluation):
+    import dataclasses
+
+    def run(seconds, read, joint):
+        stages = {"read": read, "prepare": 0.1, "pairwise": seconds - 0.1 - joint, "turntable": 0.0,
+                  "loop": 0.0, "graph": 0.0, "joint": joint, "fuse": 0.0}
+        return dataclasses.replace(sequence_evaluation, estimator="network", seconds=seconds,
+                                   stage_seconds=stages)
+
+    gave_up = dataclasses.replace(sequence_evaluation, estimator="network", seconds=9.0,
+                                  stage_seconds={"read": 0.5})
+    table = stage_times_table([run(2.0, 0.2, 0.5), run(4.0, 0.4, 1.5), gave_up])
+    (row,) = table.rows
+    cells = dict(zip(table.columns, row))
+    assert cells["read"] == "0.40" and cells["joint"] == "1.00"  # joint: of the two that reached it
+    assert cells["median total"] == "4.40" and cells["slowest total"] == "9.50"
+    assert cells["sequences"] == "3"
 
 
 @pytest.mark.parametrize("method, family", [

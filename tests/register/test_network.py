@@ -97,14 +97,14 @@ def test_prepared_pairs_run_no_second_pass(tiny_estimator, monkeypatch):
     assert passes == [1, 1]
 
 
-def _randomised(path, seed: int):
+def _randomised(path, seed: int, size: str = "64x48"):
     """Tiny weights whose pose heads turn (zero-initialised last layers give identity)."""
     torch.manual_seed(seed)
     model = Flow2PoseNet(TINY_FLOW, TINY_POSE)
     for m in model.pose_heads.modules():
         if isinstance(m, torch.nn.Linear):
             torch.nn.init.normal_(m.weight, std=1.0)
-    save_weights(model, path, {"size": "64x48"})
+    save_weights(model, path, {"size": size})
     return path
 
 
@@ -145,6 +145,28 @@ def test_the_refined_pose_runs_its_passes_on_the_refinement_weights(tmp_path, mo
     refined = estimate.pose(REFINED)
     assert np.allclose(refined, expected, atol=1e-9)
     assert not np.allclose(refined, alone.estimate(view0, view1).pose(REFINED), atol=1e-4)
+
+
+def test_the_refined_pose_passes_see_large_views_decimated_to_the_network_crop(tmp_path, monkeypatch):
+    # A network of 24x20 pixels: the 96x80 views' object crops are over twice that.
+    estimator = NetworkPoseEstimator(_randomised(tmp_path / "tiny.safetensors", 0, "24x20"))
+    (view0, view1), = _pairs(2)
+    seen = []
+    forward = estimator._forward
+    monkeypatch.setattr(estimator, "_forward", lambda chunk, *args, **kw:
+                        seen.append([v.shape for v in chunk[0]]) or forward(chunk, *args, **kw))
+    estimate = estimator.estimate(view0, view1)
+    factor = network.reduction_factor([view0, view1], estimator.size)
+    assert factor >= 2
+    refined = estimate.pose(REFINED)
+    small = (view0.shape[0] // factor, view0.shape[1] // factor)
+    assert seen[0] == [view0.shape, view1.shape] and len(seen) > 1
+    assert all(shapes == [small, small] for shapes in seen[1:])
+    # The same passes on the views decimated by hand give the same pose.
+    expected = refine_by_reprojection(
+        network.decimated(view0, factor), network.decimated(view1, factor),
+        estimate.poses["procrustes"], lambda a, b: forward([(a, b)])[0][0]["procrustes"])
+    assert np.allclose(refined, expected, atol=1e-9)
 
 
 def test_refinement_weights_of_another_resolution_are_refused(tmp_path, monkeypatch):
