@@ -271,7 +271,8 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
                        sequences_table(evaluations, title=f"{title} (align)"),
                        stage_times_table(evaluations, title=f"{title}: time of each stage")]
     if result.large_sequences:
-        title = f"Turntable sequences at {_size_text(config.large_size)}: scanalign against the classical pipeline"
+        title = (f"Turntable sequences at {_size_text(config.large_size)}: scanalign against the "
+                 "classical pipeline")
         tables += [pipelines_table(result.large_sequences, title=title),
                    sequences_table(result.large_sequences, title=f"{title} (align)"),
                    stage_times_table(result.large_sequences, title=f"{title}: time of each stage")]

@@ -101,8 +101,8 @@ def test_large_sets_time_each_stage_and_decide_the_time_target(tmp_path, capsys)
     assert made[clean]["object"] == made[large]["object"] and made[clean]["seed"] == made[large]["seed"]
     assert tuple(made[large]["size"]) == (96, 72) and made[large]["realism"]["depth_noise"] == 0
     assert list(large.glob("normal*.png"))  # clean: the rendered normals stay
-    assert "Turntable sequences at 96x72: scanalign against the classical pipeline" in printed
-    assert "Turntable sequences at 96x72: scanalign against the classical pipeline: time of each stage" in printed
+    title = "Turntable sequences at 96x72: scanalign against the classical pipeline"
+    assert title in printed and f"{title}: time of each stage" in printed
     document = json.loads((out / "results.json").read_text())
     large_runs = document["evaluation"]["large_sequences"]
     assert [r["folder"] for r in large_runs] == [str(large)] * 2  # network and classical
