@@ -169,7 +169,10 @@ def prepare_pair(view0: View, view1: View, out_size: tuple[int, int],
 
 def reduction_factor(views: list[View], out_size: tuple[int, int]) -> int:
     """The largest integer factor the views can be decimated by with each one's object
-    crop still at least out_size = (width, height) pixels: 1 when a crop is smaller."""
+    crop still at least out_size = (width, height) pixels, to within a pixel of the
+    coarser grid: 1 when a crop is smaller. (The refined pose's later passes crop to the
+    reprojection's support, which can be smaller than a view's object, so their crops
+    may fall below out_size; the benchmark's 640x480 sets aligned the same views.)"""
     factors = []
     for view in views:
         if not view.mask.any():
@@ -184,7 +187,9 @@ def decimated(view: View, factor: int) -> View:
     normals (no averaging: depths across an edge would mix into points on neither
     surface), with the intrinsics of that grid: pixel (u, v) is old pixel
     (factor u, factor v), so fx, fy, cx, cy scale by 1 / factor. Extrinsics are kept;
-    factor 1 returns the view itself."""
+    factor 1 returns the view itself. Raises ValueError for a factor below 1."""
+    if factor < 1:
+        raise ValueError(f"decimation factor must be at least 1, got {factor}")
     if factor == 1:
         return view
     K = np.asarray(view.K, np.float64).copy()

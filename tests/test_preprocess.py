@@ -1,4 +1,7 @@
+import dataclasses
+
 import numpy as np
+import pytest
 
 from scanalign.geometry.transforms import apply, make_transform, random_rotation
 from scanalign.preprocess import (
@@ -83,6 +86,11 @@ def test_the_reduction_keeps_every_object_crop_at_least_at_network_size():
     small = object_crop([decimated(view, factor).mask], (20, 16))
     assert small.width >= 20 - 1 and small.height >= 16 - 1  # within a pixel of the grid
     assert reduction_factor([view], (120, 90)) == 1  # a crop below the network size
-    empty = decimated(view, 1)
-    empty.depth = np.zeros_like(view.depth)
+    empty = dataclasses.replace(view, depth=np.zeros_like(view.depth))
     assert reduction_factor([view, empty], (20, 16)) == 1
+    assert reduction_factor([view], (20, 16)) == factor  # `view` itself untouched
+
+
+def test_a_decimation_factor_below_one_is_refused():
+    with pytest.raises(ValueError, match="at least 1, got 0"):
+        decimated(sphere_view(), 0)

@@ -195,15 +195,15 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
                                            scanalign_stages=True))
         if progress:
             progress("sequences", i + 1, len(sequence_folders(config)), folder.name)
-    sensor = {kind: _scanalign_and_classical(config, kind, progress) for kind in SEQUENCE_KINDS[1:]}
+    by_kind = {kind: _scanalign_and_classical(config, kind, progress) for kind in SEQUENCE_KINDS[1:]}
     seconds_sequences = time.perf_counter() - middle
     estimator, _ = load_network(config.weights)
     steps = {kind: () if estimator is None else tuple(
         step for folder, *_ in sequence_folders(config, kind) for step in network_steps(folder, estimator))
         for kind in SEQUENCE_KINDS[:2]}
     return BenchmarkResult(pairs, tuple(sequences), steps["clean"], middle - start, seconds_sequences,
-                           sensor["sensor"], sensor["sensor-large"], steps["sensor"],
-                           sensor["large"])
+                           by_kind["sensor"], by_kind["sensor-large"], steps["sensor"],
+                           by_kind["large"])
 
 
 def _scanalign_and_classical(config: BenchmarkConfig, kind: str,
@@ -246,8 +246,17 @@ def weights_text(weights: str | None) -> str:
     if not weights:
         return "weights none"
     refine = refine_weights_for(Path(weights))
-    passes = "the same" if refine == Path(weights) else str(refine)
+    passes = "the same" if refine == Path(weights) else _relative(refine)
     return f"weights {weights}, refinement passes {passes}"
+
+
+def _relative(path: Path) -> str:
+    """`path` relative to the working folder when inside it (the shipped refinement
+    weights resolve to an absolute path, which says nothing on another machine)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
@@ -348,10 +357,12 @@ def parse_args(argv: Sequence[str] | None) -> BenchmarkConfig:
     parser.add_argument("--methods", type=lambda s: tuple(s.split(",")), default=None,
                         help=f"Comma-separated, default all: {', '.join(METHOD_NAMES)}.")
     args = parser.parse_args(argv)
-    return BenchmarkConfig(args.out, args.pairs, args.ranges, args.sequences, args.sensor_sequences,
-                           args.size, args.sensor_large_sequences, args.large_size,
-                           args.large_sequences, args.seed, args.workers, args.weights,
-                           args.methods)
+    return BenchmarkConfig(
+        out=args.out, pairs=args.pairs, ranges=args.ranges, sequences=args.sequences,
+        sensor_sequences=args.sensor_sequences, size=args.size,
+        sensor_large_sequences=args.sensor_large_sequences, large_size=args.large_size,
+        large_sequences=args.large_sequences, seed=args.seed, workers=args.workers,
+        weights=args.weights, methods=args.methods)
 
 
 def _print_progress(stage: str, done: int, total: int, status: str) -> None:

@@ -227,16 +227,17 @@ def stage_times_table(evaluations: Sequence[SequenceEvaluation],
     stages = [f.name for f in dataclasses.fields(StageTimes)]
     rows = []
     for (step, name), group in _by_step_and_pipeline(evaluations):
-        cells = [fmt(_median_of_measured([e.stage_seconds.get(stage, math.nan) for e in group]), 2)
-                 for stage in ("read", *stages)]
+        reads = [fmt(_median_of_measured([e.read_seconds for e in group]), 2)]
+        cells = [fmt(_median_of_measured([getattr(e.times, stage) for e in group if e.times]), 2)
+                 for stage in stages]
         totals = [e.seconds_with_reading for e in group]
-        rows.append((f"{step:g}", name, str(len(group)), *cells,
+        rows.append((f"{step:g}", name, str(len(group)), *reads, *cells,
                      fmt(float(np.median(totals)), 2), fmt(float(np.max(totals)), 2)))
     columns = ("step deg", "pipeline", "sequences", "read", *stages, "median total", "slowest total")
     return Table(title, columns, tuple(rows),
                  "seconds, medians over the sequences (a stage over those that reached it); "
-                 "read: the views from disk; total: reading and every stage of align (the "
-                 "network loaded beforehand, once per process)")
+                 "read: the views from disk; total: reading and every stage of align (loading "
+                 "the network not counted)")
 
 
 def _median_of_measured(values: list[float]) -> float:

@@ -14,7 +14,7 @@ import math
 import time
 from collections.abc import Callable
 from collections.abc import Sequence as SequenceABC
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +35,7 @@ from scanalign.io.pointcloud import PoseReport, read_mesh, read_pose_report
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans
 from scanalign.io.sequence import Sequence
 from scanalign.isolate import Isolation
-from scanalign.pipeline import AlignOptions, AlignResult, align_sequence, loop_is_closed
+from scanalign.pipeline import AlignOptions, AlignResult, StageTimes, align_sequence, loop_is_closed
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, JointOptions, RegisterOptions, sequence_size
 from scanalign.register.network import DEFAULT_HYPOTHESES, NetworkHypotheses
@@ -82,8 +82,8 @@ class SequenceEvaluation:
     surface: the fused cloud against
     object.ply (None without it); object_size and every length in scene units;
     seconds: the time `align` took (NaN: not measured, for a poses report);
-    stage_seconds: "read" (the views from disk) and each stage of `align` (StageTimes'
-    names), empty where not measured.
+    read_seconds: reading the views from disk (NaN: not measured); times: each stage of
+    `align` (None where it aligned nothing or was not run: a poses report).
     """
 
     folder: str
@@ -100,12 +100,13 @@ class SequenceEvaluation:
     surface: SurfaceErrors | None
     seconds: float
     warnings: tuple[str, ...]
-    stage_seconds: dict[str, float] = field(default_factory=dict)
+    read_seconds: float = math.nan
+    times: StageTimes | None = None
 
     @property
     def seconds_with_reading(self) -> float:
         """Reading the views and aligning them (NaN where either was not measured)."""
-        return self.stage_seconds.get("read", math.nan) + self.seconds
+        return self.read_seconds + self.seconds
 
 
 @dataclass(frozen=True)
@@ -184,11 +185,10 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         # A sequence that does not align is a measured failure, not the end of a benchmark.
         failed = failed_alignment(sequence, name, time.perf_counter() - started,
                                   sequence.notes + warnings + (str(err),))
-        return dataclasses.replace(failed, stage_seconds={"read": read_seconds})
+        return dataclasses.replace(failed, read_seconds=read_seconds)
     measured = measure_alignment(sequence, result, name, seed,
                                  sequence.notes + warnings + result.warnings, mesh)
-    return dataclasses.replace(measured, stage_seconds={"read": read_seconds,
-                                                        **measured.stage_seconds})
+    return dataclasses.replace(measured, read_seconds=read_seconds)
 
 
 def _classical_name(options: AlignOptions) -> str:
@@ -241,7 +241,7 @@ def measure_alignment(sequence: Sequence, result: AlignResult, estimator: str, s
                     result.cloud.points, size=result.object_size, world=result.world,
                     loop_closed=result.loop_closed, estimator=estimator, seconds=result.times.total,
                     seed=seed, warnings=warnings, mesh=mesh,
-                    stage_seconds=dataclasses.asdict(result.times))
+                    times=result.times)
 
 
 def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
@@ -306,7 +306,7 @@ def _measure(sequence: Sequence, T_world_from_view: dict[int, np.ndarray],
              cloud_points: np.ndarray, *, size: float, world: str, loop_closed: bool,
              estimator: str, seconds: float, seed: int, warnings: tuple[str, ...],
              mesh: tuple[np.ndarray, np.ndarray] | None,
-             stage_seconds: dict[str, float] | None = None) -> SequenceEvaluation:
+             times: StageTimes | None = None) -> SequenceEvaluation:
     """The SequenceEvaluation of world poses (and the chained ones, None when unknown),
     pairs (PairReport or ReportedPair: source, target, kind, method, registered, pruned,
     T_target_from_source (4, 4)) and the fused cloud's (N, 3) points, against the
@@ -332,7 +332,7 @@ def _measure(sequence: Sequence, T_world_from_view: dict[int, np.ndarray],
         estimator=estimator, world=world, loop_closed=loop_closed, object_size=size, pairs=measured,
         trajectory=trajectory_errors(T_world_from_view, T_gt, size), trajectory_chained=chained,
         drift=drift, surface=surface, seconds=seconds, warnings=tuple(warnings),
-        stage_seconds=dict(stage_seconds or {}))
+        times=times)
 
 
 def _relative_errors(views: list[View], source: int, target: int, T_target_from_source: np.ndarray,

@@ -16,6 +16,7 @@ views within 1 degree, a lower median view error and less time; an 8-view sequen
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -45,7 +46,9 @@ SEQUENCES_ALL_WITHIN = {45.0: 0.9, 72.0: 0.8, 90.0: 0.8}
 NETWORK_STEP_DEG = 45.0
 MESH_MEDIAN_PCT = 0.5
 LARGE_VIEWS = 8
+"""The large sets' sequences the time target is about: 8 views (45-degree steps)."""
 LARGE_MAX_S = 10.0
+"""Seconds to read and align one of them, at most."""
 
 
 @dataclass(frozen=True)
@@ -149,7 +152,9 @@ def large_targets(sequences: Sequence[SequenceEvaluation], size: str) -> list[Ta
     ours = [e for e in sequences if e.estimator.startswith("network") and e.n_views == LARGE_VIEWS]
     if not ours:
         return []
-    slowest = max(e.seconds_with_reading for e in ours)
+    # A time not measured counts as too slow, so that it cannot hide behind the others.
+    slowest = max(e.seconds_with_reading if math.isfinite(e.seconds_with_reading) else math.inf
+                  for e in ours)
     done = sum(all_views_within(e, VIEW_WITHIN_DEG) for e in ours)
     label = f"{LARGE_VIEWS} x {turntable_step_deg(LARGE_VIEWS):g} deg at {size}"
     return [

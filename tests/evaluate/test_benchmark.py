@@ -107,13 +107,12 @@ def test_large_sets_time_each_stage_and_decide_the_time_target(tmp_path, capsys)
     large_runs = document["evaluation"]["large_sequences"]
     assert [r["folder"] for r in large_runs] == [str(large)] * 2  # network and classical
     for run in large_runs:
-        stages = dict(run["stage_seconds"])
-        assert stages.pop("read") > 0
-        assert sum(stages.values()) == pytest.approx(run["seconds"], rel=1e-9)
+        assert run["read_seconds"] > 0
+        assert sum(run["times"].values()) == pytest.approx(run["seconds"], rel=1e-9)
     targets = {t["target"]: t for t in document["targets"]}
     time_target = next(t for name, t in targets.items() if name.startswith("8 x 45 deg at 96x72: slowest"))
     network = next(r for r in large_runs if r["estimator"].startswith("network"))
-    slowest = network["seconds"] + network["stage_seconds"]["read"]
+    slowest = network["seconds"] + network["read_seconds"]
     assert time_target["measured"] == f"{slowest:.1f}" and time_target["met"] == (slowest < 10)
     assert any(name.startswith("8 x 45 deg at 96x72: sequences with every view") for name in targets)
     assert "--large-sequences 8x45x1 --large-size 96x72" in document["command"]
@@ -123,5 +122,9 @@ def test_the_header_names_the_weights_of_the_refinement_passes(monkeypatch):
     monkeypatch.delenv(network.REFINE_WEIGHTS_ENV, raising=False)
     assert weights_text(None) == "weights none"
     assert weights_text("mine.safetensors") == "weights mine.safetensors, refinement passes the same"
+    monkeypatch.chdir(network.SHIPPED_WEIGHTS.parents[1])  # the repository
     shipped = weights_text(str(network.SHIPPED_WEIGHTS))
-    assert shipped.endswith(f"refinement passes {network.SHIPPED_REFINE_WEIGHTS}")
+    assert shipped.endswith("refinement passes weights_train/refine.safetensors")
+    monkeypatch.chdir("/")
+    assert weights_text(str(network.SHIPPED_WEIGHTS)).endswith(
+        f"refinement passes {network.SHIPPED_REFINE_WEIGHTS.relative_to('/')}")

@@ -20,6 +20,7 @@ from scanalign.evaluate.report import (
     to_markdown,
 )
 from scanalign.evaluate.run import recall_panels, write_outputs
+from scanalign.pipeline import StageTimes
 
 
 def json_numbers(value) -> list[float]:
@@ -131,13 +132,12 @@ def test_stage_times_table_takes_medians_and_the_slowest_total(sequence_evaluati
     import dataclasses
 
     def run(seconds, read, joint):
-        stages = {"read": read, "prepare": 0.1, "pairwise": seconds - 0.1 - joint, "turntable": 0.0,
-                  "loop": 0.0, "graph": 0.0, "joint": joint, "fuse": 0.0}
+        times = StageTimes(prepare=0.1, pairwise=seconds - 0.1 - joint, joint=joint)
         return dataclasses.replace(sequence_evaluation, estimator="network", seconds=seconds,
-                                   stage_seconds=stages)
+                                   read_seconds=read, times=times)
 
     gave_up = dataclasses.replace(sequence_evaluation, estimator="network", seconds=9.0,
-                                  stage_seconds={"read": 0.5})
+                                  read_seconds=0.5, times=None)
     table = stage_times_table([run(2.0, 0.2, 0.5), run(4.0, 0.4, 1.5), gave_up])
     (row,) = table.rows
     cells = dict(zip(table.columns, row))

@@ -10,6 +10,7 @@ from scanalign.evaluate.sequences import CLASSICAL
 from scanalign.evaluate.targets import (
     align_targets,
     benchmark_targets,
+    large_targets,
     network_targets,
     targets_table,
 )
@@ -100,6 +101,22 @@ def test_align_targets(sequence_evaluation):
     assert checks[f"{n} x 90 deg: sequences with every view within 1 deg"] == ("3/5", False)
     network_alone = next(v for k, v in checks.items() if k.startswith("network alone"))
     assert network_alone == ("66.7", False)
+
+
+def test_the_large_time_target_takes_the_slowest_and_counts_an_unmeasured_one_as_too_slow(
+        sequence_evaluation):
+    def run(n_views, seconds, read, estimator="network (w)"):
+        return dataclasses.replace(sequence_evaluation, n_views=n_views, seconds=seconds,
+                                   read_seconds=read, estimator=estimator)
+
+    eight = [run(8, 3.0, 0.2), run(8, 9.5, 0.3), run(4, 30.0, 0.1), run(8, 60.0, 0.1, CLASSICAL)]
+    (time, aligned) = large_targets(eight, "640x480")
+    assert time.target.startswith("8 x 45 deg at 640x480: slowest of 2 sequences")
+    assert (time.measured, time.met) == ("9.8", True)   # the 4-view and classical runs left out
+    assert aligned.issue == 5 and aligned.measured.endswith("/2")
+    (time, _) = large_targets([*eight, run(8, 1.0, math.nan)], "640x480")
+    assert (time.measured, time.met) == ("inf", False)
+    assert large_targets([run(4, 1.0, 0.1)], "640x480") == []
 
 
 def test_targets_table_marks_what_is_not_met():

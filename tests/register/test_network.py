@@ -159,7 +159,7 @@ def test_the_refined_pose_passes_see_large_views_decimated_to_the_network_crop(t
     factor = network.reduction_factor([view0, view1], estimator.size)
     assert factor >= 2
     refined = estimate.pose(REFINED)
-    small = (view0.shape[0] // factor, view0.shape[1] // factor)
+    small = (-(-view0.shape[0] // factor), -(-view0.shape[1] // factor))  # ceiling: every k-th row
     assert seen[0] == [view0.shape, view1.shape] and len(seen) > 1
     assert all(shapes == [small, small] for shapes in seen[1:])
     # The same passes on the views decimated by hand give the same pose.
