@@ -46,6 +46,7 @@ from scanalign.evaluate.run import recall_panels
 from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
 from scanalign.evaluate.targets import benchmark_targets, targets_table
 from scanalign.io.dataset import list_scenes
+from scanalign.io.paths import readable
 from scanalign.register.network import refine_weights_for
 from scanalign.synth import PairOptions, Realism, render_dataset, render_sequence
 
@@ -246,17 +247,9 @@ def weights_text(weights: str | None) -> str:
     if not weights:
         return "weights none"
     refine = refine_weights_for(Path(weights))
-    passes = "the same" if refine == Path(weights) else _relative(refine)
+    # readable: the shipped refinement weights resolve to an absolute path.
+    passes = "the same" if refine == Path(weights) else str(readable(refine))
     return f"weights {weights}, refinement passes {passes}"
-
-
-def _relative(path: Path) -> str:
-    """`path` relative to the working folder when inside it (the shipped refinement
-    weights resolve to an absolute path, which says nothing on another machine)."""
-    try:
-        return str(path.resolve().relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(path)
 
 
 def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
@@ -272,19 +265,16 @@ def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
                    sequences_table(result.sequences), stage_times_table(result.sequences)]
     if result.network_steps:
         tables.append(network_steps_table(result.network_steps))
-    for evaluations, title in ((result.sensor_sequences, sensor_title()),
-                               (result.sensor_large_sequences,
-                                sensor_title(_size_text(config.large_size)))):
+    large = _size_text(config.large_size)
+    for evaluations, title in (
+            (result.sensor_sequences, sensor_title()),
+            (result.sensor_large_sequences, sensor_title(large)),
+            (result.large_sequences,
+             f"Turntable sequences at {large}: scanalign against the classical pipeline")):
         if evaluations:
             tables += [pipelines_table(evaluations, title=title),
                        sequences_table(evaluations, title=f"{title} (align)"),
                        stage_times_table(evaluations, title=f"{title}: time of each stage")]
-    if result.large_sequences:
-        title = (f"Turntable sequences at {_size_text(config.large_size)}: scanalign against the "
-                 "classical pipeline")
-        tables += [pipelines_table(result.large_sequences, title=title),
-                   sequences_table(result.large_sequences, title=f"{title} (align)"),
-                   stage_times_table(result.large_sequences, title=f"{title}: time of each stage")]
     if result.sensor_network_steps:
         tables.append(network_steps_table(
             result.sensor_network_steps,

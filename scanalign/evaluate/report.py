@@ -227,11 +227,11 @@ def stage_times_table(evaluations: Sequence[SequenceEvaluation],
     stages = [f.name for f in dataclasses.fields(StageTimes)]
     rows = []
     for (step, name), group in _by_step_and_pipeline(evaluations):
-        reads = [fmt(_median_of_measured([e.read_seconds for e in group]), 2)]
+        read = fmt(_median_of_measured([e.read_seconds for e in group]), 2)
         cells = [fmt(_median_of_measured([getattr(e.times, stage) for e in group if e.times]), 2)
                  for stage in stages]
         totals = [e.seconds_with_reading for e in group]
-        rows.append((f"{step:g}", name, str(len(group)), *reads, *cells,
+        rows.append((f"{step:g}", name, str(len(group)), read, *cells,
                      fmt(float(np.median(totals)), 2), fmt(float(np.max(totals)), 2)))
     columns = ("step deg", "pipeline", "sequences", "read", *stages, "median total", "slowest total")
     return Table(title, columns, tuple(rows),

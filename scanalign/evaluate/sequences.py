@@ -156,9 +156,9 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     trajectory .log), a damaged object.ply or a named weights file that is missing;
     RegistrationError when nothing aligns.
     """
-    started = time.perf_counter()
+    reading = time.perf_counter()
     sequence = read_scans(Path(folder), depth_scale, isolation)
-    read_seconds = time.perf_counter() - started
+    read_seconds = time.perf_counter() - reading
     check_sequence_ground_truth(sequence)
     # Read before the alignment: a damaged mesh is bad input, found before heavy work.
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
