@@ -177,3 +177,22 @@ def _run_optimisation(graph: _reg.PoseGraph, size: float, options: GraphOptions)
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         _reg.global_optimization(graph, _reg.GlobalOptimizationLevenbergMarquardt(),
                                  criteria, option)
+
+
+def view_indexed_graph(graph: _reg.PoseGraph, graph_views: Sequence[int], n_views: int,
+                       T_world_from_view: Mapping[int, np.ndarray]) -> _reg.PoseGraph:
+    """The graph as a file should hold it: node k is view k for every one of the n_views
+    (what Open3D's tools assume of a pose graph's node index), with its final pose
+    T_world_from_view (4, 4); a view that is not aligned keeps the identity and no edge.
+    graph's node i is view graph_views[i]; only its edges between aligned views are kept
+    (an edge to a view that pruning cut off has no pose at its other end)."""
+    out = _reg.PoseGraph()
+    for k in range(n_views):
+        out.nodes.append(_reg.PoseGraphNode(np.asarray(T_world_from_view.get(k, np.eye(4)))))
+    for edge in graph.edges:
+        source, target = graph_views[edge.source_node_id], graph_views[edge.target_node_id]
+        if source in T_world_from_view and target in T_world_from_view:
+            out.edges.append(_reg.PoseGraphEdge(source, target, edge.transformation,
+                                                edge.information, uncertain=edge.uncertain,
+                                                confidence=edge.confidence))
+    return out

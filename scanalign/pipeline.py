@@ -29,6 +29,7 @@ from scanalign.graph import (
     chain_poses,
     closes_loop,
     optimise,
+    view_indexed_graph,
 )
 from scanalign.io.outputs import check_output_paths
 from scanalign.io.png import write_png
@@ -689,7 +690,8 @@ def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutp
         write_poses(outputs.poses, result.n_views, result.T_world_from_view, result.pairs,
                     result.world, provenance)
     if outputs.pose_graph is not None:
-        write_pose_graph(outputs.pose_graph, result.pose_graph)
+        write_pose_graph(outputs.pose_graph, view_indexed_graph(
+            result.pose_graph, result.pose_graph_views, result.n_views, result.T_world_from_view))
     if preview is not None:
         write_png(outputs.preview, preview)
 

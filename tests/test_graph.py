@@ -16,6 +16,7 @@ from scanalign.graph import (
     closes_loop,
     largest_consistent_part,
     optimise,
+    view_indexed_graph,
 )
 
 AXIS = np.array([0.0, 1.0, 0.0])
@@ -143,3 +144,28 @@ class TestOptimise:
         assert sorted(result.T_world_from_view) == [2, 3, 4]
         np.testing.assert_allclose(result.T_world_from_view[2], np.eye(4), atol=1e-9)
         assert len(result.pose_graph.nodes) == 3
+
+
+class TestViewIndexedGraph:
+    def test_node_k_is_view_k_when_the_first_view_is_left_out(self):
+        gt = ring_poses(5, 30)
+        edges = [edge(gt, 0, 1), edge(gt, 2, 3), edge(gt, 3, 4), edge(gt, 1, 2)]
+        result = optimise(range(1, 5), edges[1:], SIZE, anchors={1: gt[1]})
+        assert result.views == (1, 2, 3, 4)  # the optimiser's node i is view i + 1
+        exported = view_indexed_graph(result.pose_graph, result.views, 5, result.T_world_from_view)
+        assert len(exported.nodes) == 5
+        for k in range(1, 5):
+            np.testing.assert_allclose(exported.nodes[k].pose, result.T_world_from_view[k], atol=1e-9)
+        np.testing.assert_allclose(exported.nodes[0].pose, np.eye(4))
+        pairs = sorted((e.source_node_id, e.target_node_id) for e in exported.edges)
+        assert pairs == [(1, 2), (2, 3), (3, 4)]
+        by_pair = {(e.source_node_id, e.target_node_id): e for e in exported.edges}
+        np.testing.assert_allclose(by_pair[(2, 3)].transformation, edges[1].T_target_from_source)
+
+    def test_edges_to_views_without_a_pose_are_dropped(self):
+        gt = ring_poses(4, 30)
+        result = optimise(range(4), [edge(gt, k, k + 1) for k in range(3)], SIZE)
+        aligned = {k: result.T_world_from_view[k] for k in (0, 1, 2)}  # view 3 cut off
+        exported = view_indexed_graph(result.pose_graph, result.views, 4, aligned)
+        assert sorted((e.source_node_id, e.target_node_id) for e in exported.edges) == [(0, 1), (1, 2)]
+        np.testing.assert_allclose(exported.nodes[3].pose, np.eye(4))

@@ -304,6 +304,18 @@ class TestUnregisteredPairs:
         assert [p.registered for p in result.pairs] == [True, False]
         assert set(np.unique(result.cloud.view_ids)) == {0, 1}
 
+    def test_the_written_pose_graph_has_node_k_for_view_k(self, tmp_path):
+        # The torus first: the optimiser's graph holds views 1 and 2 as its nodes 0 and 1.
+        views = [torus_view(), *cached_turntable(2, 30)]
+        result = align_sequence(views)
+        assert result.aligned_views == (1, 2) and result.pose_graph_views == (1, 2)
+        write_outputs(result, views, AlignOutputs(cloud=tmp_path / "c.ply", pose_graph=tmp_path / "g.json"))
+        graph = o3d.io.read_pose_graph(str(tmp_path / "g.json"))
+        assert len(graph.nodes) == 3
+        for k in (1, 2):
+            np.testing.assert_allclose(graph.nodes[k].pose, result.T_world_from_view[k], atol=1e-9)
+        assert [(e.source_node_id, e.target_node_id) for e in graph.edges] == [(1, 2)]
+
     def test_a_loop_asked_for_on_two_views_is_reported(self):
         result = align_sequence(cached_turntable(2, 30), AlignOptions(loop=True))
         assert not result.loop_closed and [p.kind for p in result.pairs] == ["odometry"]
@@ -474,7 +486,8 @@ class TestCheckOutputs:
         with pytest.raises(InputError, match="c.ply: is given as two outputs"):
             check_outputs(AlignOutputs(cloud=tmp_path / "c.ply", mesh=tmp_path / "c.ply"))
 
-    @pytest.mark.parametrize("name", ["depth3.png", "data12.json", "sequence.json", "object.ply"])
+    @pytest.mark.parametrize("name", ["depth3.png", "data12.json", "image9.json", "data10.png",
+                                      "sequence.json", "object.ply"])
     def test_a_name_the_input_folder_would_read(self, tmp_path, name):
         source = tmp_path / "depth0.png"
         source.write_bytes(b"x")

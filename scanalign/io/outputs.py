@@ -10,10 +10,12 @@ from pathlib import Path
 from scanalign.errors import InputError
 
 INPUT_FILE_NAME = re.compile(
-    r"(?:(?:image|depth|normal|flow|flowdense)\d+\.png|data\d+\.json"
+    r"(?:(?:image|depth|normal|data)\d+\.(?:png|json)|(?:flow|flowdense)\d+\.png"
     r"|sequence\.json|dataset\.json|object\.ply)", re.IGNORECASE)
 """File names FORMAT.md gives a meaning in a scene, sequence or dataset folder: an
-output by such a name in an input folder would become part of that input."""
+output by such a name in an input folder would become part of that input. A view's
+names are refused with either suffix, since the reader counts image9.json or data9.png
+as a file of view 9 (and then asks for its missing ones)."""
 
 
 def input_files(path: Path) -> list[Path]:

@@ -58,7 +58,8 @@ def write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
 
 
 def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGraph) -> None:
-    """The Open3D pose graph JSON (nodes: T_world_from_view; edges: T_target_from_source)."""
+    """The Open3D pose graph JSON (nodes: T_world_from_view; edges: T_target_from_source);
+    `align` writes node k for view k (graph.view_indexed_graph)."""
     with atomic_path(Path(path)) as tmp:
         o3d.io.write_pose_graph(str(tmp), _rounded_graph(pose_graph))  # returns None, success or not
         if tmp.stat().st_size == 0:
