@@ -33,11 +33,18 @@ class FuseOptions:
 
 @dataclass(frozen=True)
 class MeshOptions:
-    """Poisson reconstruction: octree depth; vertices whose density is below this
-    quantile of all densities (the surface Poisson invents far from the data) are cut."""
+    """Poisson reconstruction: octree depth; vertices farther than max_distance voxels
+    of the fused cloud from its nearest point (the surface Poisson invents where no view
+    saw anything: the closed bottom of a turntable scan) are cut (None: none are).
+
+    Why distance and not Poisson's density: cutting the 5 % least dense vertices, as
+    this did before, also cut surface the scans had seen, sparse or grazing-lit parts (on
+    the example, 0.75 % of the fused points then lay over 2 voxels from the mesh, up to
+    5 % of the object's size away; 0.01 % at 3 voxels), and a fixed share is wrong for a
+    scan with more or less unseen surface than that."""
 
     depth: int = 8
-    density_quantile: float = 0.05
+    max_distance: float | None = 3.0
 
 
 @dataclass(frozen=True)
@@ -150,15 +157,17 @@ def _dominant_view(inverse: np.ndarray, ids: np.ndarray, n_voxels: int) -> np.nd
 
 def poisson_mesh(cloud: FusedCloud,
                  options: MeshOptions | None = None) -> o3d.geometry.TriangleMesh:
-    """A watertight Poisson surface of the cloud, with its low-density vertices removed."""
+    """A Poisson surface of the cloud, with the surface far from its points removed."""
     options = options or MeshOptions()
     # One thread: with several, the octree's order varies and a run can differ from the
     # next by a triangle; one is as fast here (2.7-3.9 s either way at depth 8, 8 views).
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
             cloud.to_open3d(), depth=options.depth, n_threads=1)
-    densities = np.asarray(densities)
-    mesh.remove_vertices_by_mask(densities < np.quantile(densities, options.density_quantile))
+    if options.max_distance is not None:
+        vertices = o3d.geometry.PointCloud(mesh.vertices)
+        distances = np.asarray(vertices.compute_point_cloud_distance(cloud.to_open3d()))
+        mesh.remove_vertices_by_mask(distances > options.max_distance * cloud.voxel)
     mesh.compute_vertex_normals()
     if mesh.has_vertex_colors():
         # Poisson's interpolated colours overshoot 1 by rounding; Open3D's PLY writer would

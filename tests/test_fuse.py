@@ -93,9 +93,23 @@ class TestPoissonMesh:
         assert len(colors) > 0 and colors.min() >= 0.0 and colors.max() <= 1.0
 
     def test_trimmed_surface_near_the_object(self, fused):
-        untrimmed = poisson_mesh(fused, MeshOptions(depth=6, density_quantile=0.0))
-        mesh = poisson_mesh(fused, MeshOptions(depth=6, density_quantile=0.1))
+        untrimmed = poisson_mesh(fused, MeshOptions(depth=6, max_distance=None))
+        mesh = poisson_mesh(fused, MeshOptions(depth=6))
         assert len(mesh.triangles) > 500
         assert len(mesh.vertices) < len(untrimmed.vertices)
         size = np.linalg.norm(fused.points.max(0) - fused.points.min(0))
         assert np.median(distance_to_blob(np.asarray(mesh.vertices))) < 0.01 * size
+
+    def test_trim_cuts_only_surface_far_from_the_points(self, fused):
+        def from_points(mesh):  # each vertex's distance to the nearest fused point, in voxels
+            vertices = o3d.geometry.PointCloud(mesh.vertices)
+            return np.asarray(vertices.compute_point_cloud_distance(fused.to_open3d())) / fused.voxel
+
+        untrimmed = poisson_mesh(fused, MeshOptions(depth=7, max_distance=None))
+        mesh = poisson_mesh(fused, MeshOptions(depth=7, max_distance=3.0))
+        assert from_points(untrimmed).max() > 3.0  # Poisson closed what no view saw
+        assert from_points(mesh).max() <= 3.0
+        # Every seen part keeps its surface: few fused points end up far from the mesh.
+        surface = o3d.geometry.PointCloud(mesh.sample_points_uniformly(200_000).points)
+        gaps = np.asarray(fused.to_open3d().compute_point_cloud_distance(surface)) / fused.voxel
+        assert np.mean(gaps > 2.0) < 0.002
