@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import write_json
+from scanalign.io.files import read_json
 
 SPLITS = ("train", "test")
 _SCENE = re.compile(r"^\d{5}$")
@@ -30,10 +30,7 @@ def read_manifest(root: Path) -> dict:
     path = Path(root) / MANIFEST
     if not path.is_file():
         raise InputError(f"{path}: file is missing (not a scanalign dataset?)")
-    try:
-        manifest = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: not valid JSON ({err})") from None
+    manifest = read_json(path)
     if not isinstance(manifest, dict):
         raise InputError(f"{path}: expected a JSON object")
     return manifest
@@ -54,10 +51,9 @@ def scene_info(folder: Path) -> dict[str, str]:
     info = {"object": "unknown", "light": "unknown"}
     path = Path(folder) / "scene.json"
     if path.is_file():
-        try:
-            scene = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise InputError(f"{path}: not valid JSON") from None
+        scene = read_json(path)
+        if not isinstance(scene, dict):
+            raise InputError(f"{path}: expected a JSON object")
         info.update({k: str(scene[key]) for k, key in (("object", "object"), ("light", "light_mode"))
                      if key in scene})
     if info["light"] == "unknown" and (folder.parent.parent / MANIFEST).is_file():

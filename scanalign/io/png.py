@@ -9,6 +9,7 @@ import numpy as np
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import write_bytes
+from scanalign.io.files import read_image
 
 
 def read_png(path: Path, dtype: type, channels: int | tuple[int, ...]) -> np.ndarray:
@@ -17,9 +18,7 @@ def read_png(path: Path, dtype: type, channels: int | tuple[int, ...]) -> np.nda
     channels: the allowed channel counts (1 -> (H, W), 3 -> (H, W, 3)).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: file is missing")
-    data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = read_image(path, cv2.IMREAD_UNCHANGED)
     if data is None:
         raise InputError(f"{path}: not a readable PNG")
     if data.dtype != dtype:

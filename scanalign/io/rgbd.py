@@ -3,14 +3,13 @@
 Layout: `color/` (8-bit colour or gray images), `depth/` (16-bit z-depth in millimetres
 by default), a PinholeCameraIntrinsic JSON (`intrinsic.json` or `camera_intrinsic.json`)
 and an optional Redwood `.log` trajectory of camera-to-world poses (ground truth).
-Frames are paired in the order of their file names' numbers (frame 10 after frame 9,
-padded or not).
+Frames are ordered by their file names' numbers (frame 10 after frame 9, padded or
+not); a colour and a depth frame pair by name.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -21,8 +20,10 @@ import numpy as np
 from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, range_from_zdepth, vertex_map
 from scanalign.geometry.transforms import invert, is_rotation
+from scanalign.io.files import read_image, read_json, read_text
 from scanalign.io.png import read_png
 from scanalign.io.sequence import Sequence, read_sequence
+from scanalign.io.views import check_intrinsics
 from scanalign.scan import View
 
 if TYPE_CHECKING:
@@ -45,24 +46,23 @@ def read_intrinsic(path: Path) -> tuple[np.ndarray, int, int]:
 
     Its `intrinsic_matrix` is the 3x3 matrix in column-major order.
     """
+    data = read_json(path)
     try:
-        data = json.loads(Path(path).read_text())
         K = np.asarray(data["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
         width, height = int(data["width"]), int(data["height"])
-    except FileNotFoundError:
-        raise InputError(f"{path}: file is missing") from None
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: not valid JSON ({err})") from None
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError(f"{path}: expected 'width', 'height' and 9 'intrinsic_matrix' values") from None
     if not np.all(np.isfinite(K)) or abs(np.linalg.det(K)) < 1e-12:
         raise InputError(f"{path}: intrinsic matrix is singular or not finite")
-    return K, width, height
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) and np.allclose(K[:, 2], [0.0, 0.0, 1.0]):
+        raise InputError(f"{path}: intrinsic_matrix is in row-major order; Open3D's is "
+                         "column-major (fx 0 0 0 fy 0 cx cy 1)")
+    return check_intrinsics(K, path), width, height
 
 
 def read_trajectory_log(path: Path) -> list[np.ndarray]:
     """Redwood .log: per frame a line 'i j n' then 4 rows of a camera-to-world 4x4 matrix."""
-    lines = [line.split() for line in Path(path).read_text().splitlines() if line.strip()]
+    lines = [line.split() for line in read_text(path).splitlines() if line.strip()]
     if len(lines) % 5:
         raise InputError(f"{path}: expected blocks of 5 lines, got {len(lines)} lines")
     poses = []
@@ -81,7 +81,7 @@ def read_trajectory_log(path: Path) -> list[np.ndarray]:
 
 
 def _frames(folder: Path) -> list[Path]:
-    return sorted((p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES),
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in FRAME_SUFFIXES and p.is_file()),
                   key=_frame_order)
 
 
@@ -111,6 +111,10 @@ def read_rgbd_recording(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) 
         raise InputError(f"{folder / 'depth'}: holds no depth images")
     if len(colors) != len(depths):
         raise InputError(f"{folder}: {len(colors)} colour images but {len(depths)} depth images")
+    for color, depth in zip(colors, depths):
+        if color.stem != depth.stem:  # a frame missing on one side shifts every later pair
+            raise InputError(f"{color}: paired with {depth}, whose name differs (colour and "
+                             "depth frames must carry the same names)")
     logs = sorted(folder.glob("*.log"))
     poses = read_trajectory_log(logs[0]) if logs else None
     if poses is not None and len(poses) != len(depths):
@@ -147,7 +151,7 @@ def _read_frame(color_path, depth_path, K, size, depth_scale, T_world_from_cam) 
                          f"intrinsic's {size[0]}x{size[1]}")
     if not (raw > 0).any():
         raise InputError(f"{depth_path}: depth has no valid pixel (all zero)")
-    color = cv2.imread(str(color_path), cv2.IMREAD_GRAYSCALE)
+    color = read_image(color_path, cv2.IMREAD_GRAYSCALE)
     if color is None:
         raise InputError(f"{color_path}: not a readable image")
     if color.shape != raw.shape:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
@@ -14,6 +13,7 @@ from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, vertex_map
 from scanalign.geometry.transforms import is_rotation
 from scanalign.io.atomic import write_json
+from scanalign.io.files import read_json
 from scanalign.io.png import read_png, write_png
 from scanalign.scan import View
 
@@ -35,12 +35,7 @@ def list_view_ids(folder: Path) -> list[int]:
 def read_view_meta(folder: Path, k: int) -> dict:
     """data<k>.json, checked: K (3x3, invertible), minDepth < maxDepth, finite numbers."""
     path = Path(folder) / f"data{k}.json"
-    if not path.is_file():
-        raise InputError(f"{path}: file is missing")
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: not valid JSON ({err})") from None
+    meta = read_json(path)
     if not isinstance(meta, dict):
         raise InputError(f"{path}: expected a JSON object")
     for key in ("K", "minDepth", "maxDepth"):
@@ -49,9 +44,12 @@ def read_view_meta(folder: Path, k: int) -> dict:
     K = _matrix(meta, "K", (3, 3), path)
     if abs(np.linalg.det(K)) < 1e-12:
         raise InputError(f"{path}: K is singular")
+    check_intrinsics(K, path)
     lo, hi = _number(meta, "minDepth", path), _number(meta, "maxDepth", path)
     if lo >= hi:
         raise InputError(f"{path}: minDepth ({lo}) must be below maxDepth ({hi})")
+    if lo < 0:  # raw values would decode to ranges at or behind the camera
+        raise InputError(f"{path}: minDepth ({lo}) must not be negative")
     parsed = {"K": K, "minDepth": lo, "maxDepth": hi}
     if "R" in meta or "t" in meta:
         if not ("R" in meta and "t" in meta):
@@ -65,20 +63,42 @@ def read_view_meta(folder: Path, k: int) -> dict:
     for key in ("minFlowX", "maxFlowX", "minFlowY", "maxFlowY"):
         if key in meta:
             parsed[key] = _number(meta, key, path)
+    for axis in ("X", "Y"):
+        lo, hi = parsed.get(f"minFlow{axis}"), parsed.get(f"maxFlow{axis}")
+        if lo is not None and hi is not None and lo >= hi:
+            raise InputError(f"{path}: minFlow{axis} ({lo}) must be below maxFlow{axis} ({hi})")
     return parsed
+
+
+def check_intrinsics(K: np.ndarray, path: Path) -> np.ndarray:
+    """K (3, 3) if it is a pinhole intrinsic matrix (last row 0 0 1, positive focal
+    lengths), else InputError naming `path`."""
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise InputError(f"{path}: K is not an intrinsic matrix (its last row must be 0 0 1, "
+                         f"got {' '.join(f'{v:g}' for v in K[2])})")
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InputError(f"{path}: K's focal lengths must be positive, got {K[0, 0]:g} and {K[1, 1]:g}")
+    return K
 
 
 def _number(meta: dict, key: str, path: Path) -> float:
     value = meta[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
         raise InputError(f"{path}: '{key}' must be a finite number, got {value!r}")
     return float(value)
+
+
+def _finite(value: int | float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer beyond any float
+        return False
 
 
 def _matrix(meta: dict, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
     try:
         arr = np.asarray(meta[key], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"{path}: '{key}' must be numbers of shape {shape}") from None
     if arr.size != int(np.prod(shape)):
         raise InputError(f"{path}: '{key}' must have shape {shape}, got {arr.shape}")

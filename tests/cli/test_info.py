@@ -136,6 +136,23 @@ def _bad_cases():
                                      "depth2.png: size 32x24 differs from view 0's 64x48"),
         "not a png": (lambda f: (f / "image1.png").write_bytes(b"junk"),
                       "image1.png: not a readable PNG"),
+        "negative minDepth": (lambda f: _edit_json(f / "data1.json", minDepth=-0.5),
+                              "data1.json: minDepth (-0.5) must not be negative"),
+        "K not an intrinsic": (lambda f: _edit_json(f / "data1.json",
+                                                    K=[[60, 0, 32], [0, 60, 24], [0.01, 0, 2]]),
+                               "data1.json: K is not an intrinsic matrix (its last row must be 0 0 1"),
+        "negative focal length": (lambda f: _edit_json(f / "data1.json",
+                                                       K=[[-60, 0, 32], [0, 60, 24], [0, 0, 1]]),
+                                  "K's focal lengths must be positive"),
+        "integer beyond a float": (lambda f: (f / "data1.json").write_text(
+            (f / "data1.json").read_text().replace('"minDepth": ', '"minDepth": 1' + "0" * 400 + ', "x": ')),
+            "'minDepth' must be a finite number"),
+        "integer beyond a float in K": (lambda f: (f / "data1.json").write_text(
+            json.dumps({**json.loads((f / "data1.json").read_text()), "K": "@"}).replace(
+                '"@"', "[[1" + "0" * 400 + ", 0, 0], [0, 1, 0], [0, 0, 1]]")),
+            "'K' must be numbers of shape (3, 3)"),
+        "binary json": (lambda f: (f / "data1.json").write_bytes(bytes(range(128, 256))),
+                        "data1.json: not a text file"),
     }
 
 
@@ -204,3 +221,13 @@ def test_info_counts_what_a_depth_range_and_the_plane_cut_keep(tmp_path):
     assert len(counts) == 2
     for count, view in zip(counts, views, strict=True):
         assert abs(count - int(view.mask.sum())) <= 0.02 * view.mask.sum()
+
+
+def test_a_corrupt_png_says_so_in_one_line_with_nothing_from_libpng(tmp_path, capfd):
+    folder = _sequence(tmp_path / "seq")
+    data = bytearray((folder / "depth1.png").read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside the image data: its CRC no longer matches
+    (folder / "depth1.png").write_bytes(bytes(data))
+    result = _info(folder)
+    assert result.exit_code == 2 and "depth1.png: not a readable PNG" in result.output
+    assert "libpng" not in capfd.readouterr().err

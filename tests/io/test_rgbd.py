@@ -65,3 +65,42 @@ def test_recording_is_converted_to_range_depth_and_poses(tmp_path):
     assert np.allclose(views[0].normals[5, 5], [0, 0, -1], atol=1e-4)
     # Camera-to-world in the log -> world-to-camera t = -R^T c.
     assert np.allclose(views[0].t, [-0.5, 0, 0])
+
+
+def test_frames_whose_names_differ_are_refused(tmp_path):
+    # Colour 2 missing and colour 3 added: paired by position, colour 3 would meet depth 2.
+    folder = _recording(tmp_path, ["0.png", "1.png", "2.png"])
+    (folder / "color" / "2.png").rename(folder / "color" / "3.png")
+    with pytest.raises(InputError, match=r"color/3.png: paired with .*depth/2.png, whose name differs"):
+        read_rgbd_recording(folder)
+
+
+def test_a_folder_named_like_a_frame_is_not_a_frame(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png"])
+    (folder / "color" / "zz.png").mkdir()
+    assert len(read_rgbd_recording(folder)) == 2
+
+
+def test_a_truncated_jpeg_is_refused(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png"])
+    ok, jpeg = cv2.imencode(".jpg", np.random.default_rng(0).integers(0, 255, (24, 32), np.uint8))
+    (folder / "color" / "1.png").unlink()
+    (folder / "color" / "1.jpg").write_bytes(jpeg.tobytes()[: len(jpeg) * 6 // 10])
+    with pytest.raises(InputError, match=r"color/1.jpg: JPEG is truncated"):
+        read_rgbd_recording(folder)
+
+
+def test_a_row_major_intrinsic_is_named(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png"])
+    K = intrinsics(32, 24, focal=30)
+    (folder / "intrinsic.json").write_text(json.dumps(
+        {"width": 32, "height": 24, "intrinsic_matrix": K.reshape(-1).tolist()}))
+    with pytest.raises(InputError, match="intrinsic.json: intrinsic_matrix is in row-major order"):
+        read_rgbd_recording(folder)
+
+
+def test_a_trajectory_that_is_not_text_is_refused(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png"], [np.eye(4), np.eye(4)])
+    (folder / "trajectory.log").write_bytes(bytes(range(128, 256)))
+    with pytest.raises(InputError, match="trajectory.log: not a text file"):
+        read_rgbd_recording(folder)

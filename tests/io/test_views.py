@@ -74,6 +74,16 @@ def test_flow_decoding_matches_hand_computed_values(tmp_path, sphere):
     assert pair.flow10 is None
 
 
+@pytest.mark.parametrize("lo, hi", [(5.0, -5.0), (3.0, 3.0)])
+def test_an_empty_flow_range_is_refused(tmp_path, sphere, lo, hi):
+    write_view(tmp_path, 0, sphere)
+    meta = json.loads((tmp_path / "data0.json").read_text())
+    meta.update(minFlowX=-10.0, maxFlowX=10.0, minFlowY=lo, maxFlowY=hi)
+    (tmp_path / "data0.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match=rf"data0.json: minFlowY \({lo}\) must be below maxFlowY"):
+        read_view(tmp_path, 0)
+
+
 def test_pair_round_trip_is_byte_exact_and_keeps_flow(tmp_path, sphere):
     rng = np.random.default_rng(0)
     flow = rng.uniform(-20, 20, size=(*sphere.shape, 2)).astype(np.float32)

@@ -1,0 +1,76 @@
+"""Reading input files with one-line errors: text, JSON and images.
+
+Every failure to read an input (missing, unreadable, not text, not the format) is an
+InputError naming the file, never a traceback; image decoders' own messages (libpng
+prints its errors on stderr) are kept off the terminal, since the error says it all.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from scanalign.errors import InputError
+
+JPEG_SUFFIXES = (".jpg", ".jpeg")
+JPEG_END = b"\xff\xd9"
+"""The marker a whole JPEG ends with: OpenCV decodes a truncated one without a word,
+its lost rows grey."""
+
+
+def read_bytes(path: Path) -> bytes:
+    """The file's bytes; InputError when it is missing or cannot be read."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: file is missing")
+    try:
+        return path.read_bytes()
+    except OSError as err:
+        raise InputError(f"{path}: cannot be read ({err.strerror or err})") from None
+
+
+def read_text(path: Path) -> str:
+    """The file as UTF-8 text; InputError as `read_bytes`, or when it is not text."""
+    try:
+        return read_bytes(path).decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file") from None
+
+
+def read_json(path: Path) -> object:
+    """The parsed JSON of a file; InputError as `read_text`, or when it is not JSON."""
+    try:
+        return json.loads(read_text(path))
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not valid JSON ({err})") from None
+
+
+def read_image(path: Path, flags: int) -> np.ndarray | None:
+    """cv2.imdecode of the file with `flags`, None when it does not decode (OpenCV's
+    convention); InputError when it cannot be read, or is a JPEG cut short."""
+    data = read_bytes(path)
+    if Path(path).suffix.lower() in JPEG_SUFFIXES and not data.rstrip(b"\0").endswith(JPEG_END):
+        raise InputError(f"{path}: JPEG is truncated (no end marker)")
+    with _stderr_silenced():
+        return cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+
+
+@contextlib.contextmanager
+def _stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 points at /dev/null inside (C libraries write there directly)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
