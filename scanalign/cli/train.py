@@ -90,8 +90,11 @@ def train_command(
                       freeze_flow=freeze_flow, reprojected_fraction=reprojected_fraction)
     with make_progress() as progress:
         run = train(cfg, ProgressCallback(progress))
-    console.print(f"trained {steps} steps; weights in {run / 'best.safetensors'} and "
-                  f"{run / 'last.safetensors'}, metrics in {run / 'metrics.jsonl'}")
+    if (run / "best.safetensors").is_file():
+        weights = f"{run / 'best.safetensors'} and {run / 'last.safetensors'}"
+    else:  # nothing validated chose a best
+        weights = f"{run / 'last.safetensors'} (no test split: no validation, no best.safetensors)"
+    console.print(f"trained {steps} steps; weights in {weights}, metrics in {run / 'metrics.jsonl'}")
 
 
 def _check_options(*, lr: float, val_every: int, val_pairs: int, train_pairs: int | None,

@@ -66,7 +66,7 @@ def load_weights(path: Path, model: Flow2PoseNet | None = None,
     if model is None:
         try:
             model = Flow2PoseNet(*config_from_dict(json.loads(metadata["config"])))
-        except (ValueError, TypeError, KeyError) as exc:
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
             raise InputError(f"{path}: invalid config in its metadata ({exc})") from exc
     _check_matches(path, state, model.state_dict())
     broken = sorted(k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all())

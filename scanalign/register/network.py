@@ -197,5 +197,7 @@ def _network_size(path: Path, metadata: dict[str, str]) -> tuple[int, int]:
     try:
         width, height = (int(v) for v in metadata.get("size", "160x128").split("x"))
     except ValueError:
-        raise InputError(f"{path}: bad 'size' in its metadata: {metadata.get('size')!r}") from None
+        width = height = 0
+    if width <= 0 or height <= 0:
+        raise InputError(f"{path}: bad 'size' in its metadata: {metadata.get('size')!r}")
     return width, height

@@ -22,6 +22,7 @@ from scanalign import __version__
 from scanalign.io.atomic import atomic_path, write_json
 from scanalign.io.dataset import read_manifest
 from scanalign.net.weights import read_metadata, weights_sha256
+from scanalign.train.loop import log_records
 
 WEIGHTS_NAME = "flow2pose.safetensors"
 
@@ -73,7 +74,7 @@ RUN_CONFIGS = ("config.json", "train_config.json")
 def _records(folder: Path) -> list[dict]:
     """The records of folder/metrics.jsonl, none when it is not there."""
     log = folder / "metrics.jsonl"
-    return [json.loads(line) for line in log.read_text().splitlines() if line] if log.is_file() else []
+    return log_records(log) if log.is_file() else []
 
 
 def _run_config(folder: Path) -> Path | None:
@@ -244,6 +245,9 @@ def main() -> None:
     parser.add_argument("--command", action="append", default=[], help="a command that made it")
     parser.add_argument("--benchmark", type=Path, default=None, help="results.md of the benchmark")
     args = parser.parse_args()
+    if not (args.run / "best.safetensors").is_file():
+        parser.error(f"{args.run / 'best.safetensors'}: missing (a run without a test split "
+                     "validates nothing, so no weights were chosen)")
     shipped = _card_describing(args.out, weights_sha256(args.run / "best.safetensors"))
     if shipped is None:
         card = build_card(args.run, args.command)

@@ -99,6 +99,9 @@ class PairDataset(Dataset):
         scene_index = index % len(self.scenes)
         pair = read_pair(self.scenes[scene_index])
         if index >= len(self.scenes):
+            if pair.flow10 is None:  # pair_to_sample would name the swapped pair's flow0.png
+                raise InputError(f"{self.scenes[scene_index]}: pair scene lacks its ground-truth "
+                                 "flow flow1.png, which its swapped sample needs")
             pair = swapped(pair)
         try:
             if self.reprojected_fraction > 0:

@@ -17,10 +17,11 @@ from torch.utils.data import DataLoader
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import write_bytes, write_json
-from scanalign.net.config import InvNetConfig, PoseNetConfig
+from scanalign.io.files import read_json, read_text
+from scanalign.net.config import InvNetConfig, PoseNetConfig, config_from_dict
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.losses import LossWeights, flow2pose_loss
-from scanalign.net.weights import load_weights, save_weights, weights_sha256
+from scanalign.net.weights import load_weights, read_metadata, save_weights, weights_sha256
 from scanalign.train.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_checkpoint
 from scanalign.train.data import PairDataset, network_inputs
 from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
@@ -126,6 +127,7 @@ class Trainer:
         self.init_sha256 = None
         if cfg.init is not None and not cfg.resume:
             # Fine-tuning: the weights of an earlier run, a fresh optimizer and schedule.
+            _check_init_config(cfg)
             load_weights(cfg.init, self.model, self.ctx.device)
             self.init_sha256 = weights_sha256(cfg.init)
         if cfg.freeze_flow:
@@ -140,6 +142,8 @@ class Trainer:
         self.step = 0
         self.best_score = math.inf
         cfg.out.mkdir(parents=True, exist_ok=True)
+        if self.ctx.is_main:
+            _remove_torn_writes(cfg.out)
         if cfg.resume:
             self._resume()
         elif (cfg.out / CHECKPOINT_FILE).exists():
@@ -154,20 +158,22 @@ class Trainer:
             self.net = DistributedDataParallel(self.model)
 
     def _resume(self) -> None:
+        config = self.cfg.out / "config.json"
+        started = read_json(config) if config.is_file() else {}
+        started = started if isinstance(started, dict) else {}
+        _check_same_run(self.cfg, started, config)
         state = load_checkpoint(self.cfg.out)
         try:
             self.model.load_state_dict(state["model"])
-        except RuntimeError as err:
+            self.optimizer.load_state_dict(state["optimizer"])
+        except (RuntimeError, ValueError) as err:
             raise InputError(f"{self.cfg.out}: checkpoint does not match the model ({err})") from None
-        self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         self.step = int(state["step"])
         self.best_score = float(state.get("best_score", math.inf))
         # The init file may have been replaced since: keep the sha the run started from.
-        config = self.cfg.out / "config.json"
-        if config.is_file():
-            self.init_sha256 = json.loads(config.read_text()).get("init_sha256")
+        self.init_sha256 = started.get("init_sha256")
         self._truncate_log()
 
     def _truncate_log(self) -> None:
@@ -175,8 +181,7 @@ class Trainer:
         log = self.cfg.out / LOG_FILE
         if not log.is_file() or not self.ctx.is_main:
             return
-        kept = [line for line in log.read_text().splitlines()
-                if line.strip() and json.loads(line)["step"] <= self.step]
+        kept = [line for line, record in _log_lines(log) if record["step"] <= self.step]
         write_bytes(log, "".join(line + "\n" for line in kept).encode())
 
     def _loader(self) -> DataLoader:
@@ -195,11 +200,12 @@ class Trainer:
         last_save = time.monotonic()
         started = time.monotonic()
         self.model.train()
-        for batch in self._loader():
+        for batch in _one_line_errors(self._loader()):
+            lr = self.optimizer.param_groups[0]["lr"]  # what this step uses
             terms = self._train_step(batch)
             self.step += 1
             if self.ctx.is_main and (self.step % self.cfg.log_every == 0 or self.step == 1):
-                self._log({"step": self.step, "lr": self.scheduler.get_last_lr()[0],
+                self._log({"step": self.step, "lr": lr,
                            "elapsed_s": round(time.monotonic() - started, 1), **terms})
             self.progress("train", self.step, self.cfg.steps, f"loss {terms['total']:.3f}")
             if self.val_set is not None and self.step % self.cfg.val_every == 0:
@@ -253,6 +259,83 @@ class Trainer:
     def _log(self, record: dict) -> None:
         with open(self.cfg.out / LOG_FILE, "a") as log:
             log.write(json.dumps(record) + "\n")
+
+
+RUN_DEFINING = ("size", "batch_size", "lr", "warmup_steps", "weight_decay", "detach_fraction",
+                "curriculum_start_deg", "curriculum_fraction", "seed", "val_pairs", "train_pairs",
+                "freeze_flow", "reprojected_fraction", "flow", "pose")
+"""Options a resumed run must share with its start: the checkpoint's optimizer, schedule
+and sample order were made with them (a new --lr, say, would be recorded but not used:
+the restored schedule keeps the old one). --steps may change (a run extended or cut
+short), and so may what only says how to run it (threads, workers, logging, device)."""
+
+
+def _check_same_run(cfg: TrainConfig, started: dict, config: Path) -> None:
+    """InputError naming the first run-defining option that differs from the config the
+    run at cfg.out started with (options missing there, from older versions, pass)."""
+    now = cfg.to_json()
+    for key in RUN_DEFINING:
+        if key in started and _jsonable(started[key]) != _jsonable(now[key]):
+            raise InputError(f"{config}: the run was started with {key} {started[key]!r}; --resume "
+                             f"with {now[key]!r} cannot continue it (give its options, or another --out)")
+
+
+def _check_init_config(cfg: TrainConfig) -> None:
+    """InputError when the --init weights were made with another network configuration
+    than this run's: keys and shapes can match while a scale or a threshold differs, and
+    the fine-tuned file would carry this run's config for weights trained under the other."""
+    try:
+        made_with = config_from_dict(json.loads(read_metadata(cfg.init)["config"]))
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise InputError(f"{cfg.init}: invalid config in its metadata ({exc})") from None
+    for name, theirs, ours in zip(("flow", "pose"), made_with, (cfg.flow, cfg.pose), strict=True):
+        differ = [f.name for f in dataclasses.fields(ours)
+                  if getattr(theirs, f.name) != getattr(ours, f.name)]
+        if differ:
+            raise InputError(f"{cfg.init}: made with another {name} network configuration "
+                             f"({differ[0]} {getattr(theirs, differ[0])!r}, this run's "
+                             f"{getattr(ours, differ[0])!r})")
+
+
+def _jsonable(value):
+    """A value as JSON gives it back (tuples become lists)."""
+    return json.loads(json.dumps(value))
+
+
+def log_records(log: Path) -> list[dict]:
+    """The whole records of a metrics log, in order (see `_log_lines`)."""
+    return [record for _, record in _log_lines(log)]
+
+
+def _log_lines(log: Path) -> list[tuple[str, dict]]:
+    """(line, record) of each whole record of a metrics log; a line torn by a crash in
+    the middle of a write (the last one) is dropped."""
+    records = []
+    for line in read_text(log).splitlines():
+        try:
+            records.append((line, json.loads(line)))
+        except json.JSONDecodeError:
+            continue
+    return [(line, record) for line, record in records if isinstance(record, dict) and "step" in record]
+
+
+def _one_line_errors(batches):
+    """The loader's batches; a worker's InputError (a damaged scene) re-raised with its
+    own message alone, not the worker's traceback that PyTorch wraps it in."""
+    try:
+        yield from batches
+    except InputError as err:
+        last = str(err).strip().splitlines()[-1]
+        raise InputError(last.removeprefix(f"{InputError.__module__}.{InputError.__name__}: ")) from None
+
+
+def _remove_torn_writes(out: Path) -> None:
+    """Delete the temporary files a run killed while writing left in `out` (io.atomic
+    names them .<stem>.<random><suffix>; a checkpoint's can be tens of megabytes)."""
+    for name in (CHECKPOINT_FILE, BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE, "config.json"):
+        stem, suffix = Path(name).stem, Path(name).suffix
+        for torn in out.glob(f".{stem}.*{suffix}"):
+            torn.unlink(missing_ok=True)
 
 
 def _optional_val_set(cfg: TrainConfig) -> PairDataset | None:

@@ -16,7 +16,9 @@ def batch_indices(step: int, pool: int, global_batch: int, seed: int, rank: int 
     generator seeded by (seed, step) alone, so any step can be reproduced without
     replaying the ones before it; rank takes every world_size-th of it.
     """
-    generator = torch.Generator().manual_seed(seed * 1_000_003 + step)
+    # manual_seed takes 64 bits and wraps negative numbers the same way: a --seed beyond
+    # them wraps too instead of overflowing, and every other seed draws as before.
+    generator = torch.Generator().manual_seed((seed * 1_000_003 + step) % 2**64)
     if pool >= global_batch:
         drawn = torch.randperm(pool, generator=generator)[:global_batch]
     else:

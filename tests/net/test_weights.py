@@ -73,6 +73,15 @@ class TestBadFiles:
         with pytest.raises(InputError, match=r"other\.safetensors: not a scanalign"):
             load_weights(path)
 
+    def test_a_config_of_the_wrong_shape(self, tmp_path):
+        from scanalign.net.weights import FORMAT
+
+        path = tmp_path / "odd.safetensors"
+        save_file({"a": torch.zeros(2)}, str(path),
+                  metadata={"format": FORMAT, "config": '{"flow": 3, "pose": {}}'})
+        with pytest.raises(InputError, match=r"odd\.safetensors: invalid config in its metadata"):
+            load_weights(path)
+
     def test_another_architecture(self, saved):
         path, _ = saved
         with pytest.raises(InputError, match=r"model\.safetensors: weights of another archi"

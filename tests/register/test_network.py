@@ -177,6 +177,14 @@ def test_refinement_weights_of_another_resolution_are_refused(tmp_path, monkeypa
         NetworkPoseEstimator(first)
 
 
+@pytest.mark.parametrize("size", ["0x0", "-64x48", "64"])
+def test_weights_with_a_bad_size_are_refused(tmp_path, size):
+    path = tmp_path / "w.safetensors"
+    save_weights(Flow2PoseNet(TINY_FLOW, TINY_POSE), path, {"size": size})
+    with pytest.raises(InputError, match=f"w.safetensors: bad 'size' in its metadata: '{size}'"):
+        NetworkPoseEstimator(path)
+
+
 def test_the_shipped_weights_come_with_their_refinement_weights(monkeypatch):
     monkeypatch.delenv(network.REFINE_WEIGHTS_ENV, raising=False)
     assert network.refine_weights_for(network.SHIPPED_WEIGHTS) == network.SHIPPED_REFINE_WEIGHTS

@@ -55,6 +55,8 @@ def test_killed_run_resumes_exactly(tiny_dataset, tmp_path):
         train(cfg, progress=_kill_at(5))
     # The checkpoint of step 4 survives the kill; step 5 is trained again.
     assert torch.load(cfg.out / "last.pt", weights_only=True)["step"] == 4
+    with open(cfg.out / "metrics.jsonl", "a") as log:  # a crash in the middle of a write
+        log.write('{"step": 6, "tot')
     resumed = train(tiny_config(tiny_dataset, tmp_path / "killed", steps=8, resume=True))
     assert sorted(_losses(resumed)) == list(range(1, 9))
     assert _losses(resumed) == _losses(straight)
@@ -213,3 +215,88 @@ def test_a_frozen_flow_trains_only_the_pose_heads(tiny_dataset, tmp_path):
 def test_a_frozen_flow_needs_weights_to_start_from(tiny_dataset, tmp_path):
     with pytest.raises(InputError, match="--init"):
         train(tiny_config(tiny_dataset, tmp_path / "run", steps=1, freeze_flow=True))
+
+
+def test_the_log_records_the_learning_rate_each_step_used(tiny_dataset, tmp_path):
+    from scanalign.train.loop import learning_rate_factor
+
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=3, warmup_steps=2)
+    records = [json.loads(line) for line in (train(cfg) / "metrics.jsonl").read_text().splitlines()]
+    lrs = {r["step"]: r["lr"] for r in records if "lr" in r}
+    assert lrs == {s: pytest.approx(cfg.lr * learning_rate_factor(s - 1, cfg)) for s in (1, 2, 3)}
+
+
+def test_resume_refuses_options_that_define_the_run(tiny_dataset, tmp_path):
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=2)
+    train(cfg)
+    with pytest.raises(InputError, match=r"config.json: the run was started with lr 0.001; "
+                                         r"--resume with 0.01"):
+        train(dataclasses.replace(cfg, lr=1e-2, resume=True))
+    with pytest.raises(InputError, match=r"started with freeze_flow False"):
+        train(dataclasses.replace(cfg, freeze_flow=True, init=cfg.out / "last.safetensors", resume=True))
+    train(dataclasses.replace(cfg, steps=3, resume=True))  # a run may be extended
+    assert sorted(_losses(cfg.out)) == [1, 2, 3]
+
+
+def test_init_made_with_another_configuration_is_refused(tiny_dataset, tmp_path):
+    from tests.train.conftest import TINY_FLOW, TINY_POSE
+
+    other = tmp_path / "other.safetensors"
+    save_weights(Flow2PoseNet(dataclasses.replace(TINY_FLOW, flow_scale=5.0), TINY_POSE), other, {})
+    with pytest.raises(InputError, match=r"other.safetensors: made with another flow network "
+                                         r"configuration \(flow_scale 5.0"):
+        train(tiny_config(tiny_dataset, tmp_path / "run", steps=1, init=other))
+
+
+def test_a_swapped_sample_names_the_flow_it_lacks(tiny_dataset, tmp_path):
+    import shutil
+
+    from scanalign.train.data import PairDataset
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    (data / "train" / "00001" / "flow1.png").unlink()
+    dataset = PairDataset(data, "train", (64, 48), swap_views=True)
+    dataset[1]  # the scene as it is has what it needs
+    with pytest.raises(InputError, match="00001: pair scene lacks its ground-truth flow flow1.png"):
+        dataset[len(dataset.scenes) + 1]
+
+
+def test_a_damaged_scene_in_a_loader_worker_gives_one_line(tiny_dataset, tmp_path):
+    import shutil
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    for scene in (data / "train").iterdir():
+        (scene / "depth0.png").write_bytes(b"broken")
+    result = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(tmp_path / "run"),
+                                      "--steps", "2", "--batch-size", "4", "--size", "64x48",
+                                      "--workers", "1", "--no-render"])
+    assert result.exit_code == 2, result.output
+    error = [line for line in result.output.splitlines() if "depth0.png" in line]
+    assert len(error) == 1 and error[0].startswith("error: ") and "not a readable PNG" in error[0]
+    assert "Traceback" not in result.output and "worker" not in result.output
+
+
+def test_without_a_test_split_the_cli_names_the_weights_it_wrote(tiny_dataset, tmp_path):
+    import shutil
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset / "train", data / "train")
+    result = CliRunner().invoke(app, ["train", "--data", str(data), "--out", str(tmp_path / "run"),
+                                      "--steps", "1", "--batch-size", "2", "--size", "64x48",
+                                      "--workers", "0", "--no-render"], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "no test split: no validation, no best.safetensors" in result.output
+    assert not (tmp_path / "run" / "best.safetensors").exists()
+
+
+def test_a_seed_beyond_64_bits_draws_batches():
+    assert len(batch_indices(3, 10, 4, seed=2**70)) == 4
+    assert batch_indices(3, 10, 4, seed=-5) == batch_indices(3, 10, 4, seed=-5)
+
+
+def test_a_write_torn_by_a_kill_is_cleaned_up(tiny_dataset, tmp_path):
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=1)
+    train(cfg)
+    torn = cfg.out / ".last.k3j2x9.pt"  # what io.atomic leaves when killed mid-write
+    torn.write_bytes(b"half a checkpoint")
+    train(dataclasses.replace(cfg, steps=2, resume=True))
+    assert not torn.exists() and (cfg.out / "last.pt").is_file()
