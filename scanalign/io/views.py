@@ -28,6 +28,9 @@ def list_view_ids(folder: Path) -> list[int]:
     for entry in folder.iterdir():
         match = _VIEW_FILE.match(entry.name)
         if match:
+            if len(match.group(2)) > 1 and match.group(2).startswith("0"):
+                raise InputError(f"{entry}: view numbers carry no leading zeros "
+                                 f"({match.group(1)}{int(match.group(2))}.{match.group(3)})")
             ids.add(int(match.group(2)))
     return sorted(ids)
 

@@ -151,6 +151,8 @@ def _bad_cases():
             json.dumps({**json.loads((f / "data1.json").read_text()), "K": "@"}).replace(
                 '"@"', "[[1" + "0" * 400 + ", 0, 0], [0, 1, 0], [0, 0, 1]]")),
             "'K' must be numbers of shape (3, 3)"),
+        "zero-padded number": (lambda f: (f / "image1.png").rename(f / "image01.png"),
+                               "image01.png: view numbers carry no leading zeros (image1.png)"),
         "binary json": (lambda f: (f / "data1.json").write_bytes(bytes(range(128, 256))),
                         "data1.json: not a text file"),
     }
