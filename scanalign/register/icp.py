@@ -72,11 +72,12 @@ def evaluate_pose(source: ScanCloud, target: ScanCloud, T: np.ndarray,
 
 def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
                options: IcpOptions,
-               keep_going: Callable[[np.ndarray], bool] | None = None) -> IcpResult:
+               keep_going: Callable[[np.ndarray, float], bool] | None = None) -> IcpResult:
     """Refine T_1_from_0 (source -> target) from `T_init` level by level.
 
-    keep_going(T) after each level but the last: False stops there (completed=False),
-    so a start that is already lost does not pay for the fine levels, which cost most.
+    keep_going(T, the level's correspondence distance) after each level but the last:
+    False stops there (completed=False), so a start that is already lost does not pay
+    for the fine levels, which cost most.
     """
     T = np.asarray(T_init, dtype=np.float64)
     estimation = _reg.TransformationEstimationPointToPlane()
@@ -88,7 +89,7 @@ def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
                                        estimation, criteria)
         T = np.array(result.transformation)
         last = level == len(levels) - 1
-        if not last and keep_going is not None and not keep_going(T):
+        if not last and keep_going is not None and not keep_going(T, distance):
             completed = False
             break
     return IcpResult(T, result.fitness, result.inlier_rmse, distance,

@@ -158,8 +158,8 @@ def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
     if hypothesis.refine:
         keep_going = None
         if hypothesis.informative and stop_lost:
-            def keep_going(T):
-                return not is_lost(T, T_init, source, target, options.verdict)
+            def keep_going(T, distance):
+                return not is_lost(T, T_init, source, target, options.verdict, distance)
         icp = refine_icp(source, target, T_init, options.icp, keep_going)
     else:
         icp = evaluate_pose(source, target, T_init, options.icp)

@@ -110,12 +110,19 @@ def correction(T: np.ndarray, T_init: np.ndarray, source: ScanCloud,
 
 
 def is_lost(T: np.ndarray, T_init: np.ndarray, source: ScanCloud, target: ScanCloud,
-            options: VerdictOptions, margin: float = 1.5) -> bool:
-    """Whether refinement has already moved a start `margin` times further than the
-    verdict allows: the finer levels will not bring it back."""
+            options: VerdictOptions, distance: float, margin: float = 1.5) -> bool:
+    """Whether a start is beyond saving after a coarse ICP level of correspondence
+    `distance` (scene units): refinement has moved it `margin` times further than the
+    verdict allows, or the pose puts `margin` times the verdict's share of points where
+    the other camera saw free space (measured at that level's tolerance, twice its
+    distance). The finer levels, which cost most, polish; they do not bring such a pose
+    back: of 950 candidates refined by `align` on the benchmark's clean, sensor and
+    640x480 turntables, every one that passed its verdict had a violation of at most
+    0.09 after the coarse level, and none of the 86 above 0.25 passed."""
     angle, shift = correction(T, T_init, source, target)
-    return (angle > margin * options.max_correction_deg
-            or shift > margin * options.max_correction_shift)
+    if angle > margin * options.max_correction_deg or shift > margin * options.max_correction_shift:
+        return True
+    return two_way_violation(source, target, T, 2.0 * distance) > margin * options.max_violation
 
 
 def _centroid_shift(source: ScanCloud, T_a: np.ndarray, T_b: np.ndarray) -> float:
