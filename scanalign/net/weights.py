@@ -101,8 +101,12 @@ def _check_matches(path: Path, state: dict, expected: dict) -> None:
     unexpected = sorted(state.keys() - expected.keys())
     shapes = [f"{k} {tuple(state[k].shape)} vs {tuple(v.shape)}"
               for k, v in expected.items() if k in state and state[k].shape != v.shape]
-    if missing or unexpected or shapes:
+    # Loading would cast a float64 or integer tensor silently: not weights this model made.
+    dtypes = [f"{k} {state[k].dtype} vs {v.dtype}"
+              for k, v in expected.items() if k in state and state[k].dtype != v.dtype]
+    if missing or unexpected or shapes or dtypes:
         faults = [f"{label}: {', '.join(items[:3])}{' ...' if len(items) > 3 else ''}"
                   for label, items in (("missing", missing), ("unexpected", unexpected),
-                                       ("shape file vs model", shapes)) if items]
+                                       ("shape file vs model", shapes),
+                                       ("type file vs model", dtypes)) if items]
         raise InputError(f"{path}: weights of another architecture ({'; '.join(faults)})")

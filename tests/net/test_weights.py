@@ -82,6 +82,20 @@ class TestBadFiles:
         with pytest.raises(InputError, match=r"odd\.safetensors: invalid config in its metadata"):
             load_weights(path)
 
+    def test_tensors_of_another_type(self, saved, tmp_path):
+        from safetensors import safe_open
+
+        path, _ = saved
+        with safe_open(str(path), framework="pt") as f:
+            metadata, state = f.metadata(), {k: f.get_tensor(k) for k in f.keys()}
+        first = sorted(state)[0]
+        state[first] = state[first].double()
+        doubled = tmp_path / "doubled.safetensors"
+        save_file(state, str(doubled), metadata=metadata)
+        with pytest.raises(InputError, match=rf"doubled\.safetensors: weights of another architecture "
+                                             rf"\(type file vs model: {first} torch.float64"):
+            load_weights(doubled)
+
     def test_another_architecture(self, saved):
         path, _ = saved
         with pytest.raises(InputError, match=r"model\.safetensors: weights of another archi"
