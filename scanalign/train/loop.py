@@ -198,7 +198,7 @@ class Trainer:
             write_json(self.cfg.out / "config.json",
                        {**self.cfg.to_json(), "init_sha256": self.init_sha256})
         last_save = time.monotonic()
-        started = time.monotonic()
+        started, first_step = time.monotonic(), self.step
         self.model.train()
         for batch in _one_line_errors(self._loader()):
             lr = self.optimizer.param_groups[0]["lr"]  # what this step uses
@@ -213,7 +213,8 @@ class Trainer:
             if time.monotonic() - last_save > 60 * self.cfg.checkpoint_minutes:
                 self._save()
                 last_save = time.monotonic()
-        if self.val_set is not None and self.step % self.cfg.val_every:
+        # A finished run resumed trains nothing: its last validation is in the log already.
+        if self.val_set is not None and self.step % self.cfg.val_every and self.step > first_step:
             self._validate()
         self._save()
         teardown()

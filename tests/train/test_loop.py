@@ -300,3 +300,12 @@ def test_a_write_torn_by_a_kill_is_cleaned_up(tiny_dataset, tmp_path):
     torn.write_bytes(b"half a checkpoint")
     train(dataclasses.replace(cfg, steps=2, resume=True))
     assert not torn.exists() and (cfg.out / "last.pt").is_file()
+
+
+def test_resuming_a_finished_run_leaves_its_log_as_it_was(tiny_dataset, tmp_path):
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=3, val_every=2)
+    train(cfg)
+    log = (cfg.out / "metrics.jsonl").read_text()
+    assert sum('"validation"' in line for line in log.splitlines()) == 2  # steps 2 and 3
+    train(dataclasses.replace(cfg, resume=True))
+    assert (cfg.out / "metrics.jsonl").read_text() == log
