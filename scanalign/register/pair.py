@@ -11,7 +11,7 @@ from scanalign.register.cloud import ScanCloud, object_size
 from scanalign.register.global_registration import fpfh_ransac
 from scanalign.register.icp import IcpResult, evaluate_pose, refine_icp
 from scanalign.register.options import RegisterOptions
-from scanalign.register.verdict import Verdict, is_lost, judge
+from scanalign.register.verdict import Verdict, contradicts_views, is_lost, judge
 from scanalign.scan import View
 
 GLOBAL_METHOD = "fpfh"
@@ -152,14 +152,17 @@ def _prepare(view0: View | ScanCloud, view1: View | ScanCloud) -> tuple[ScanClou
 
 def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
             options: RegisterOptions, stop_lost: bool = True) -> Candidate:
-    """ICP from the hypothesis (stopped after the coarse level when `stop_lost` and the
-    start is informative and already lost) and its verdict."""
+    """ICP from the hypothesis and its verdict. ICP stops after a coarse level when the
+    pose contradicts the views (verdict.contradicts_views), or, when `stop_lost` and the
+    start is informative, when it has moved the start too far (verdict.is_lost)."""
     T_init = hypothesis.start_pose()
     if hypothesis.refine:
-        keep_going = None
-        if hypothesis.informative and stop_lost:
-            def keep_going(T, distance):
-                return not is_lost(T, T_init, source, target, options.verdict, distance)
+        watch_correction = hypothesis.informative and stop_lost
+
+        def keep_going(T, distance):
+            if watch_correction and is_lost(T, T_init, source, target, options.verdict):
+                return False
+            return not contradicts_views(T, source, target, options.verdict, distance)
         icp = refine_icp(source, target, T_init, options.icp, keep_going)
     else:
         icp = evaluate_pose(source, target, T_init, options.icp)

@@ -110,18 +110,24 @@ def correction(T: np.ndarray, T_init: np.ndarray, source: ScanCloud,
 
 
 def is_lost(T: np.ndarray, T_init: np.ndarray, source: ScanCloud, target: ScanCloud,
-            options: VerdictOptions, distance: float, margin: float = 1.5) -> bool:
-    """Whether a start is beyond saving after a coarse ICP level of correspondence
-    `distance` (scene units): refinement has moved it `margin` times further than the
-    verdict allows, or the pose puts `margin` times the verdict's share of points where
-    the other camera saw free space (measured at that level's tolerance, twice its
-    distance). The finer levels, which cost most, polish; they do not bring such a pose
-    back: of 950 candidates refined by `align` on the benchmark's clean, sensor and
-    640x480 turntables, every one that passed its verdict had a violation of at most
-    0.09 after the coarse level, and none of the 86 above 0.25 passed."""
+            options: VerdictOptions, margin: float = 1.5) -> bool:
+    """Whether refinement has already moved a start `margin` times further than the
+    verdict allows: the finer levels will not bring it back."""
     angle, shift = correction(T, T_init, source, target)
-    if angle > margin * options.max_correction_deg or shift > margin * options.max_correction_shift:
-        return True
+    return (angle > margin * options.max_correction_deg
+            or shift > margin * options.max_correction_shift)
+
+
+def contradicts_views(T: np.ndarray, source: ScanCloud, target: ScanCloud,
+                      options: VerdictOptions, distance: float, margin: float = 1.5) -> bool:
+    """Whether a pose after a coarse ICP level of correspondence `distance` (scene
+    units) puts `margin` times the verdict's share of points where the other camera saw
+    free space (measured at that level's tolerance, twice its distance). The finer
+    levels, which cost most, polish; they do not bring such a pose back: of 950
+    candidates refined by `align` and the classical pipeline on the benchmark's clean,
+    sensor and 640x480 turntables (510 of them from FPFH + RANSAC), every one that passed
+    its verdict had a violation of at most 0.09 after the coarse level, and none of the
+    86 above 0.25 passed."""
     return two_way_violation(source, target, T, 2.0 * distance) > margin * options.max_violation
 
 

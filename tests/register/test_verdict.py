@@ -11,6 +11,7 @@ from scanalign.register.icp import refine_icp
 from scanalign.register.options import IcpOptions, VerdictOptions
 from scanalign.register.verdict import (
     Verdict,
+    contradicts_views,
     is_lost,
     judge,
     two_way_violation,
@@ -60,24 +61,23 @@ def _lose_grazing(view, limit_deg: float):
     return dataclasses.replace(view, depth=np.where(seen, view.depth, 0).astype(view.depth.dtype))
 
 
-class TestIsLost:
-    def test_a_pose_near_its_start_is_lost_only_where_it_contradicts_the_views(self, pair):
+class TestStoppingAfterACoarseLevel:
+    def test_a_pose_that_contradicts_the_views_is_given_up(self, pair):
         view0, view1, source, target = pair
         options, distance = VerdictOptions(), 0.02 * source.size
         T = gt_T_1_from_0(view0, view1)
-        assert not is_lost(T, T, source, target, options, distance)
-        # ICP left it where it started (no correction), but the object is turned round.
-        turned = perturbed(T, view0, 180.0, axis=(0, 1, 0))
-        assert is_lost(turned, turned, source, target, options, distance)
-        # Without the visibility check the same pose would go on to the finer levels.
-        assert not is_lost(turned, turned, source, target, dataclasses.replace(options, max_violation=1.0),
-                           distance)
+        assert not contradicts_views(T, source, target, options, distance)
+        turned = perturbed(T, view0, 180.0, axis=(0, 1, 0))  # the object turned round
+        assert contradicts_views(turned, source, target, options, distance)
+        # With the visibility check off (scans whose background is not empty) it goes on.
+        assert not contradicts_views(turned, source, target, dataclasses.replace(options, max_violation=1.0),
+                                     distance)
 
     def test_a_start_moved_far_is_lost(self, pair):
         view0, view1, source, target = pair
         T = gt_T_1_from_0(view0, view1)
-        start = perturbed(T, view0, 40.0)
-        assert is_lost(T, start, source, target, VerdictOptions(), 0.02 * source.size)
+        assert is_lost(T, perturbed(T, view0, 40.0), source, target, VerdictOptions())
+        assert not is_lost(T, T, source, target, VerdictOptions())
 
 
 class TestJudge:
