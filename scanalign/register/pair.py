@@ -152,17 +152,22 @@ def _prepare(view0: View | ScanCloud, view1: View | ScanCloud) -> tuple[ScanClou
 
 def _refine(hypothesis: PoseHypothesis, source: ScanCloud, target: ScanCloud,
             options: RegisterOptions, stop_lost: bool = True) -> Candidate:
-    """ICP from the hypothesis and its verdict. ICP stops after a coarse level when the
-    pose contradicts the views (verdict.contradicts_views), or, when `stop_lost` and the
-    start is informative, when it has moved the start too far (verdict.is_lost)."""
+    """ICP from the hypothesis and its verdict. ICP stops after the coarsest level when
+    the pose contradicts the views (verdict.contradicts_views), or, when `stop_lost` and
+    the start is informative, after a coarse level that has moved the start too far
+    (verdict.is_lost)."""
     T_init = hypothesis.start_pose()
     if hypothesis.refine:
         watch_correction = hypothesis.informative and stop_lost
+        levels_done = []
 
         def keep_going(T, distance):
+            levels_done.append(distance)
             if watch_correction and is_lost(T, T_init, source, target, options.verdict):
                 return False
-            return not contradicts_views(T, source, target, options.verdict, distance)
+            # Once, after the coarsest level, where it was measured: about 10 ms at 640x480.
+            return len(levels_done) > 1 or not contradicts_views(T, source, target, options.verdict,
+                                                                 distance)
         icp = refine_icp(source, target, T_init, options.icp, keep_going)
     else:
         icp = evaluate_pose(source, target, T_init, options.icp)
