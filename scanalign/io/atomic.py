@@ -32,6 +32,14 @@ def atomic_path(target: Path) -> Iterator[Path]:
             tmp_path.unlink()
 
 
+def remove_torn_writes(target: Path) -> None:
+    """Delete the temporary files `atomic_path` left beside `target` when the process
+    was killed while writing it."""
+    target = Path(target)
+    for torn in target.parent.glob(f".{target.stem}.*{target.suffix}"):
+        torn.unlink(missing_ok=True)
+
+
 def write_bytes(target: Path, data: bytes) -> None:
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import write_json
-from scanalign.io.files import read_json
+from scanalign.io.files import read_json_object
 
 SPLITS = ("train", "test")
 _SCENE = re.compile(r"^\d{5}$")
@@ -30,10 +30,7 @@ def read_manifest(root: Path) -> dict:
     path = Path(root) / MANIFEST
     if not path.is_file():
         raise InputError(f"{path}: file is missing (not a scanalign dataset?)")
-    manifest = read_json(path)
-    if not isinstance(manifest, dict):
-        raise InputError(f"{path}: expected a JSON object")
-    return manifest
+    return read_json_object(path)
 
 
 def write_manifest(root: Path, manifest: dict) -> None:
@@ -51,9 +48,7 @@ def scene_info(folder: Path) -> dict[str, str]:
     info = {"object": "unknown", "light": "unknown"}
     path = Path(folder) / "scene.json"
     if path.is_file():
-        scene = read_json(path)
-        if not isinstance(scene, dict):
-            raise InputError(f"{path}: expected a JSON object")
+        scene = read_json_object(path)
         info.update({k: str(scene[key]) for k, key in (("object", "object"), ("light", "light_mode"))
                      if key in scene})
     if info["light"] == "unknown" and (folder.parent.parent / MANIFEST).is_file():

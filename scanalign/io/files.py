@@ -52,6 +52,14 @@ def read_json(path: Path) -> object:
         raise InputError(f"{path}: not valid JSON ({err})") from None
 
 
+def read_json_object(path: Path) -> dict:
+    """`read_json` of a file that must hold a JSON object; InputError otherwise."""
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object")
+    return data
+
+
 def read_image(path: Path, flags: int) -> np.ndarray | None:
     """cv2.imdecode of the file with `flags`, None when it does not decode (OpenCV's
     convention); InputError when it cannot be read, or is a JPEG cut short."""

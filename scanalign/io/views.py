@@ -13,7 +13,7 @@ from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, vertex_map
 from scanalign.geometry.transforms import is_rotation
 from scanalign.io.atomic import write_json
-from scanalign.io.files import read_json
+from scanalign.io.files import read_json_object
 from scanalign.io.png import read_png, write_png
 from scanalign.scan import View
 
@@ -38,9 +38,7 @@ def list_view_ids(folder: Path) -> list[int]:
 def read_view_meta(folder: Path, k: int) -> dict:
     """data<k>.json, checked: K (3x3, invertible), minDepth < maxDepth, finite numbers."""
     path = Path(folder) / f"data{k}.json"
-    meta = read_json(path)
-    if not isinstance(meta, dict):
-        raise InputError(f"{path}: expected a JSON object")
+    meta = read_json_object(path)
     for key in ("K", "minDepth", "maxDepth"):
         if key not in meta:
             raise InputError(f"{path}: missing key '{key}'")

@@ -12,7 +12,7 @@ from safetensors.torch import save
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import write_bytes
-from scanalign.net.config import config_from_dict, config_to_dict
+from scanalign.net.config import InvNetConfig, PoseNetConfig, config_from_dict, config_to_dict
 from scanalign.net.flow2pose import Flow2PoseNet
 
 FORMAT = "scanalign.flow2pose/1"
@@ -64,10 +64,7 @@ def load_weights(path: Path, model: Flow2PoseNet | None = None,
     path = Path(path)
     metadata, state = _read(path, tensors=True, device=device)
     if model is None:
-        try:
-            model = Flow2PoseNet(*config_from_dict(json.loads(metadata["config"])))
-        except (ValueError, TypeError, KeyError, AttributeError) as exc:
-            raise InputError(f"{path}: invalid config in its metadata ({exc})") from exc
+        model = Flow2PoseNet(*_config(path, metadata))
     _check_matches(path, state, model.state_dict())
     broken = sorted(k for k, v in state.items() if v.is_floating_point() and not torch.isfinite(v).all())
     if broken:
@@ -75,6 +72,20 @@ def load_weights(path: Path, model: Flow2PoseNet | None = None,
                          f"e.g. {broken[0]}: a diverged or damaged training")
     model.load_state_dict(state)
     return model.to(device)
+
+
+def read_config(path: Path) -> tuple[InvNetConfig, PoseNetConfig]:
+    """The network configuration a weights file was made with; InputError if it has none
+    that parses."""
+    path = Path(path)
+    return _config(path, read_metadata(path))
+
+
+def _config(path: Path, metadata: dict[str, str]) -> tuple[InvNetConfig, PoseNetConfig]:
+    try:
+        return config_from_dict(json.loads(metadata["config"]))
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        raise InputError(f"{path}: invalid config in its metadata ({exc})") from exc
 
 
 def _read(path: Path, tensors: bool, device: torch.device | str = "cpu"):

@@ -16,12 +16,12 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 
 from scanalign.errors import InputError
-from scanalign.io.atomic import write_bytes, write_json
+from scanalign.io.atomic import remove_torn_writes, write_bytes, write_json
 from scanalign.io.files import read_json, read_text
-from scanalign.net.config import InvNetConfig, PoseNetConfig, config_from_dict
+from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.losses import LossWeights, flow2pose_loss
-from scanalign.net.weights import load_weights, read_metadata, save_weights, weights_sha256
+from scanalign.net.weights import load_weights, read_config, save_weights, weights_sha256
 from scanalign.train.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_checkpoint
 from scanalign.train.data import PairDataset, network_inputs
 from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
@@ -142,8 +142,9 @@ class Trainer:
         self.step = 0
         self.best_score = math.inf
         cfg.out.mkdir(parents=True, exist_ok=True)
-        if self.ctx.is_main:
-            _remove_torn_writes(cfg.out)
+        if self.ctx.is_main:  # a killed run's half-written files (a checkpoint's: tens of MB)
+            for name in (CHECKPOINT_FILE, BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE, "config.json"):
+                remove_torn_writes(cfg.out / name)
         if cfg.resume:
             self._resume()
         elif (cfg.out / CHECKPOINT_FILE).exists():
@@ -285,11 +286,8 @@ def _check_init_config(cfg: TrainConfig) -> None:
     """InputError when the --init weights were made with another network configuration
     than this run's: keys and shapes can match while a scale or a threshold differs, and
     the fine-tuned file would carry this run's config for weights trained under the other."""
-    try:
-        made_with = config_from_dict(json.loads(read_metadata(cfg.init)["config"]))
-    except (ValueError, TypeError, KeyError, AttributeError) as exc:
-        raise InputError(f"{cfg.init}: invalid config in its metadata ({exc})") from None
-    for name, theirs, ours in zip(("flow", "pose"), made_with, (cfg.flow, cfg.pose), strict=True):
+    for name, theirs, ours in zip(("flow", "pose"), read_config(cfg.init), (cfg.flow, cfg.pose),
+                                  strict=True):
         differ = [f.name for f in dataclasses.fields(ours)
                   if getattr(theirs, f.name) != getattr(ours, f.name)]
         if differ:
@@ -328,15 +326,6 @@ def _one_line_errors(batches):
     except InputError as err:
         last = str(err).strip().splitlines()[-1]
         raise InputError(last.removeprefix(f"{InputError.__module__}.{InputError.__name__}: ")) from None
-
-
-def _remove_torn_writes(out: Path) -> None:
-    """Delete the temporary files a run killed while writing left in `out` (io.atomic
-    names them .<stem>.<random><suffix>; a checkpoint's can be tens of megabytes)."""
-    for name in (CHECKPOINT_FILE, BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE, "config.json"):
-        stem, suffix = Path(name).stem, Path(name).suffix
-        for torn in out.glob(f".{stem}.*{suffix}"):
-            torn.unlink(missing_ok=True)
 
 
 def _optional_val_set(cfg: TrainConfig) -> PairDataset | None:
