@@ -37,15 +37,18 @@ from scanalign.io.pointcloud import rounded, write_mesh, write_point_cloud, writ
 from scanalign.isolate import Isolation
 from scanalign.preview import preview_image
 from scanalign.register import (
+    FirstLine,
     JointOptions,
     JointResult,
     PairResult,
     PoseHypothesis,
     RegisterOptions,
     ScanCloud,
+    finish_pair,
     identity_hypothesis,
     reconsider,
     refine_jointly,
+    register_first_line,
     register_pair,
     sequence_size,
 )
@@ -193,10 +196,14 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     clock = _Clock()
     clouds = _prepare(views, options, progress)
     t_prepare = clock.lap()
-    pairs = _odometry(views, clouds, options, pose_estimator, progress)
+    first = _odometry(views, clouds, options, pose_estimator, progress)
     t_pairwise = clock.lap()
-    pairs, step, rechecked = _turntable(clouds, pairs, options, progress)
+    first, tried = _turntable_first(clouds, first, options, progress)
     t_turntable = clock.lap()
+    pairs = _finish(clouds, first, options, progress)
+    t_pairwise += clock.lap()
+    pairs, step, rechecked = _turntable(clouds, pairs, options, progress, tried)
+    t_turntable += clock.lap()
     loop = _wants_loop(pairs, step, len(views), options)
     pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
     pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
@@ -241,6 +248,8 @@ def loop_is_closed(pairs: Iterable, aligned_views: Iterable[int]) -> bool:
 
 # A registered pair: ((source, target, kind), result).
 _Pair = tuple[tuple[int, int, EdgeKind], PairResult]
+# A pair after its first-line hypotheses.
+_FirstPair = tuple[tuple[int, int, EdgeKind], FirstLine]
 
 
 def _no_progress(stage: str, done: int, total: int, status: str) -> None:
@@ -300,9 +309,10 @@ def _hypotheses(view0: View, view1: View, estimator: PoseEstimator | None,
         yield identity_hypothesis()
 
 
-def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list[_Pair]:
-    """Register every consecutive pair (k, k + 1). An estimator with a `prepare` method
-    (the network's) gets all of them first, to batch its work."""
+def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list[_FirstPair]:
+    """Every consecutive pair (k, k + 1) registered from its first-line hypotheses (see
+    `register_first_line`; `_finish` does the rest). An estimator with a `prepare`
+    method (the network's) gets all of them first, to batch its work."""
     pairs = []
     total = len(views) - 1
     prepare = getattr(estimator, "prepare", None)
@@ -313,10 +323,57 @@ def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list
     progress("pairwise", 0, total, "")
     for k in range(total):
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
-        result = register_pair(clouds[k], clouds[k + 1], hypotheses, options.register)
-        pairs.append(((k, k + 1, "odometry"), result))
-        progress("pairwise", k + 1, total, _status(k, k + 1, result))
+        first = register_first_line(clouds[k], clouds[k + 1], hypotheses, options.register)
+        pairs.append(((k, k + 1, "odometry"), first))
+        status = _status(k, k + 1, first.result) if first.result else f"{k}->{k + 1} no start pose"
+        progress("pairwise", k + 1, total, status)
     return pairs
+
+
+def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, progress):
+    """(pairs, {pair index: the step T (4, 4) it was tried from}).
+
+    Before a pair that failed its first-line hypotheses pays for FPFH + RANSAC and the
+    last resorts, the turntable step is tried, when pairs that passed back one that may
+    overrule, and they and the full turn are half of all pairs (`_turntable` explains why
+    the step's pose wins). Failed poses have no vote here: two pairs given the same wrong
+    start agree on its wrong step. On an 8-view 640x480 sequence two failed pairs took
+    4.4 s each through the whole chain, and 1.1 s this way.
+    """
+    tried: dict[int, np.ndarray] = {}
+    voting = [(key, first.result) for key, first in pairs if first.ok]
+    if options.turntable is None or not voting:
+        return pairs, tried
+    step = common_step([result.T_1_from_0 for _, result in voting], clouds[0].size,
+                       options.turntable, _turn_votes(voting, len(clouds), options), len(pairs))
+    if step is None or not step.overrules(options.turntable):
+        return pairs, tried
+    redo = [i for i, (_, first) in enumerate(pairs) if first.result is not None and not first.ok]
+    pairs = list(pairs)
+    if redo:
+        progress("turntable", 0, len(redo), "")
+    for done, i in enumerate(redo):
+        (s, t, kind), first = pairs[i]
+        result = _with_step(first.result, clouds[s], clouds[t], step, options)
+        pairs[i] = ((s, t, kind), FirstLine(result, first.rest))
+        tried[i] = step.T
+        progress("turntable", done + 1, len(redo), _status(s, t, result))
+    return pairs, tried
+
+
+def _finish(clouds, pairs: list[_FirstPair], options: AlignOptions, progress) -> list[_Pair]:
+    """The pairs that have not passed yet, registered to the end (`finish_pair`: FPFH +
+    RANSAC and the last resorts)."""
+    left = [i for i, (_, first) in enumerate(pairs) if not first.ok]
+    if left:
+        progress("fallback", 0, len(left), "")
+    done = []
+    for (s, t, kind), first in pairs:
+        result = finish_pair(first, clouds[s], clouds[t], options.register)
+        done.append(((s, t, kind), result))
+        if not first.ok:
+            progress("fallback", left.index(len(done) - 1) + 1, len(left), _status(s, t, result))
+    return done
 
 
 def _status(source: int, target: int, result: PairResult) -> str:
@@ -324,7 +381,8 @@ def _status(source: int, target: int, result: PairResult) -> str:
     return f"{source}->{target} {result.method} fitness {result.best.icp.fitness:.2f} {state}"
 
 
-def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
+def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress,
+               tried: dict[int, np.ndarray] | None = None):
     """(pairs, common step or None, rechecked pairs).
 
     The odometry pairs that failed, or lie outside the window of the step most of them
@@ -336,16 +394,20 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress):
     twice, once for the full turn it would complete: on a 4-view turntable one right
     pair then outvotes two wrong ones, and repairs the pairs that failed (it overrules
     no pair that passed: see `CommonStep.overrules`).
+    tried: the pairs `_turntable_first` registered from a step; those it repaired do not
+    vote (their pose is the step's), and none is registered from the same step twice.
     """
     if options.turntable is None:
         return pairs, None, ()
-    size = clouds[0].size
-    step = common_step([result.T_1_from_0 for _, result in pairs], size, options.turntable,
-                       _turn_votes(pairs, len(clouds), options))
+    tried = tried or {}
+    voters = [pair for i, pair in enumerate(pairs) if not (i in tried and pair[1].ok)]
+    step = common_step([result.T_1_from_0 for _, result in voters], clouds[0].size,
+                       options.turntable, _turn_votes(voters, len(clouds), options))
     if step is None:
         return pairs, None, ()
-    return _recheck(clouds, pairs, range(len(pairs)), step, options, progress,
-                    _open_turn(pairs, step, len(clouds), options))
+    pairs, step, rechecked = _recheck(clouds, pairs, range(len(pairs)), step, options, progress,
+                                      _open_turn(pairs, step, len(clouds), options), tried)
+    return pairs, step, tuple(sorted({*rechecked, *(pairs[i][0][:2] for i in tried)}))
 
 
 def _open_turn(pairs: list[_Pair], step: CommonStep, n_views: int, options: AlignOptions) -> bool:
@@ -400,10 +462,12 @@ def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list
 
 
 def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: CommonStep,
-             options: AlignOptions, progress, doubted: bool = False):
+             options: AlignOptions, progress, doubted: bool = False,
+             tried: dict[int, np.ndarray] | None = None):
     """(pairs, step, rechecked pairs): the candidates that failed, and those that lie
     outside the step's window when the step may overrule them (or when the pairs that
-    passed are `doubted`), registered again from it."""
+    passed are `doubted`), registered again from it; a pair `tried` from this very step
+    already holds its candidates, which are only ranked again."""
     size = clouds[0].size
     overrules = step.overrules(options.turntable) or doubted
     redo = [i for i in candidates if not pairs[i][1].ok or (
@@ -413,17 +477,19 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
         progress("turntable", 0, len(redo), "")
     for done, i in enumerate(redo):
         (s, t, kind), result = pairs[i]
-        result = _with_step(result, clouds[s], clouds[t], step, options)
+        again = tried is not None and i in tried and np.array_equal(tried[i], step.T)
+        result = _with_step(result, clouds[s], clouds[t], step, options, again)
         pairs[i] = ((s, t, kind), result)
         progress("turntable", done + 1, len(redo), _status(s, t, result))
     return pairs, step, tuple(pairs[i][0][:2] for i in redo)
 
 
 def _with_step(result: PairResult, source: ScanCloud, target: ScanCloud, step: CommonStep,
-               options: AlignOptions) -> PairResult:
-    """`result` reconsidered in the light of the turntable step, also started from it."""
-    starts = [PoseHypothesis(TURNTABLE_METHOD, step.T),
-              PoseHypothesis(FIXED_STEP_METHOD, step.T, refine=False)]
+               options: AlignOptions, started: bool = False) -> PairResult:
+    """`result` reconsidered in the light of the turntable step, also started from it
+    unless it was `started` from it already."""
+    starts = [] if started else [PoseHypothesis(TURNTABLE_METHOD, step.T),
+                                 PoseHypothesis(FIXED_STEP_METHOD, step.T, refine=False)]
     return reconsider(result, source, target, starts,
                       lambda T: step.contains(T, source.size, options.turntable),
                       options.register, waive=step.describe())

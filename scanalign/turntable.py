@@ -99,7 +99,8 @@ class CommonStep:
 
 def common_step(steps: Sequence[np.ndarray], size: float,
                 options: TurntableOptions | None = None,
-                turn_votes: Sequence[bool] | None = None) -> CommonStep | None:
+                turn_votes: Sequence[bool] | None = None,
+                out_of: int | None = None) -> CommonStep | None:
     """The step most of `steps` agree on, or None when there is none.
 
     steps: the (4, 4) T_next_from_prev of the pairs (right or wrong); the answer is the
@@ -107,7 +108,8 @@ def common_step(steps: Sequence[np.ndarray], size: float,
     least half of all steps agree with it. Wrong poses rarely agree with each other, so
     the majority is the turntable's step. turn_votes[i]: step i turns as one step of a
     full turn (see `turns_once`; a wrong pose rarely turns by just that much), which
-    gives the group of steps agreeing with it one more vote.
+    gives the group of steps agreeing with it one more vote. out_of: the pairs the
+    majority is counted over, when only some of them may vote (default: the steps).
     """
     options = options or TurntableOptions()
     if len(steps) < 2:
@@ -123,7 +125,7 @@ def common_step(steps: Sequence[np.ndarray], size: float,
     # among equals the one closest to its supporters (the medoid).
     best = min(range(len(steps)),
                key=lambda i: (-votes[i], -len(agree[i]), sum(a for _, a in agree[i])))
-    if votes[best] < max(options.min_support, math.ceil(len(steps) / 2)):
+    if votes[best] < max(options.min_support, math.ceil((out_of or len(steps)) / 2)):
         return None
     # The median, so that one supporter a few degrees off does not widen the window.
     spread = float(np.median([a for _, a in agree[best]]))

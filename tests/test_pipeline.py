@@ -19,6 +19,7 @@ from scanalign.geometry.transforms import (
 )
 from scanalign.io.pointcloud import read_poses
 from scanalign.pipeline import (
+    FIXED_STEP_METHOD,
     TURNTABLE_METHOD,
     AlignOptions,
     AlignOutputs,
@@ -121,8 +122,18 @@ class TestAlignSequence:
         for p in odometry:
             assert p.step_deg == pytest.approx(45.0, abs=1.0)
             assert p.registered and p.verdict == "ok"
-            assert p.method in ("identity", GLOBAL_METHOD)
+            assert p.method in ("identity", GLOBAL_METHOD, TURNTABLE_METHOD, FIXED_STEP_METHOD)
             assert 0 < p.rmse_relative < 0.02
+
+    def test_turntable_repairs_before_the_fallback(self, aligned8):
+        # The identity fails on some 45-degree steps; the step of the pairs that passed
+        # repairs them, and FPFH + RANSAC never runs for them.
+        result, calls = aligned8
+        repaired = [p for p in result.pairs if p.method in (TURNTABLE_METHOD, FIXED_STEP_METHOD)]
+        assert repaired
+        assert not any(p.fallback_used for p in repaired)
+        assert {(p.source, p.target) for p in repaired} <= set(result.rechecked)
+        assert not any(stage == "fallback" for stage, *_ in calls)
 
     def test_fused_cloud_and_timings(self, aligned8):
         result, _ = aligned8
@@ -136,7 +147,7 @@ class TestAlignSequence:
     def test_progress_reports_every_stage(self, aligned8):
         _, calls = aligned8
         stages = [c[0] for c in calls]
-        assert list(dict.fromkeys(stages)) == ["prepare", "pairwise", "loop closure",
+        assert list(dict.fromkeys(stages)) == ["prepare", "pairwise", "turntable", "loop closure",
                                               "pose graph", "joint refinement", "fuse"]
         last = {c[0]: c for c in calls}
         assert all(done == total for _, done, total, _ in last.values())

@@ -34,6 +34,15 @@ def test_two_of_three_make_a_step_but_two_of_six_do_not():
     assert common_step([step(90.0), step(90.5)] + [step(a) for a in (5, 30, 60, 130)], SIZE) is None
 
 
+def test_the_majority_counts_the_pairs_that_may_not_vote():
+    # Two agreeing voters of two pairs make a step; of six pairs (four not voting) they do not.
+    agreeing = [step(90.0), step(90.5)]
+    assert common_step(agreeing, SIZE, out_of=2).support == 2
+    assert common_step(agreeing, SIZE, out_of=6) is None
+    assert common_step(agreeing, SIZE, turn_votes=[True, False], out_of=7) is None
+    assert common_step(agreeing, SIZE, turn_votes=[True, False], out_of=6).full_turn
+
+
 def test_the_full_turn_votes_for_the_step_that_completes_it():
     steps = [step(20.0, axis=(1, 0, 0)), step(90.0), step(150.0, axis=(0, 0, 1))]
     assert common_step(steps, SIZE) is None

@@ -17,17 +17,21 @@ from scanalign.register.options import (
 from scanalign.register.pair import (
     GLOBAL_METHOD,
     Candidate,
+    FirstLine,
     PairResult,
     PoseHypothesis,
+    finish_pair,
     identity_hypothesis,
     reconsider,
+    register_first_line,
     register_pair,
 )
 from scanalign.register.verdict import Verdict, judge, visibility_violation
 
 __all__ = [
-    "GLOBAL_METHOD", "Candidate", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
-    "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud", "Verdict",
-    "VerdictOptions", "fpfh_ransac", "identity_hypothesis", "judge", "object_size", "sequence_size",
-    "reconsider", "refine_icp", "refine_jointly", "register_pair", "visibility_violation",
+    "GLOBAL_METHOD", "Candidate", "FirstLine", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
+    "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud",
+    "Verdict", "VerdictOptions", "finish_pair", "fpfh_ransac", "identity_hypothesis", "judge",
+    "object_size", "sequence_size", "reconsider", "refine_icp", "refine_jointly",
+    "register_first_line", "register_pair", "visibility_violation",
 ]

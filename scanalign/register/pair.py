@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+import itertools
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -94,12 +95,65 @@ def register_pair(view0: View | ScanCloud, view1: View | ScanCloud,
     verdict (the first is the best-measured start; refining the others as well never
     changed the outcome on 720 pairs: 480 of training objects, 240 of the benchmark),
     taking each from `hypotheses` only when it is needed; FPFH + RANSAC when none passes
-    (or none is given), before the first last-resort hypothesis; the best candidate wins."""
+    (or none is given), before the first last-resort hypothesis; the best candidate wins.
+    The same as `finish_pair` after `register_first_line`."""
+    options = options or RegisterOptions()
+    source, target = _prepare(view0, view1)
+    return finish_pair(register_first_line(source, target, hypotheses, options), source, target, options)
+
+
+@dataclass(frozen=True)
+class FirstLine:
+    """A pair after its first-line hypotheses (those before the first last resort).
+
+    result: their candidates ranked (None when there was none); rest: the hypotheses
+    not drawn yet, the last resorts among them, drawn by `finish_pair` only when needed.
+    """
+
+    result: PairResult | None
+    rest: Iterator[PoseHypothesis]
+
+    @property
+    def ok(self) -> bool:
+        return self.result is not None and self.result.ok
+
+
+def register_first_line(view0: View | ScanCloud, view1: View | ScanCloud,
+                        hypotheses: Iterable[PoseHypothesis],
+                        options: RegisterOptions | None = None) -> FirstLine:
+    """ICP from the hypotheses in order until one passes its verdict or a last-resort
+    hypothesis comes next; neither FPFH + RANSAC nor a last resort is tried (see
+    `finish_pair`), so a pair that fails here may still be repaired by cheaper means
+    (the turntable step)."""
     options = options or RegisterOptions()
     source, target = _prepare(view0, view1)
     candidates: list[Candidate] = []
-    fallback = False
-    for hypothesis in hypotheses:
+    drawn = iter(hypotheses)
+    for hypothesis in drawn:
+        if hypothesis.last_resort:
+            drawn = itertools.chain([hypothesis], drawn)
+            break
+        candidates.append(_refine(hypothesis, source, target, options))
+        if candidates[-1].verdict.ok:
+            break
+    result = PairResult(tuple(_rank(candidates)), False) if candidates else None
+    return FirstLine(result, drawn)
+
+
+def finish_pair(first: FirstLine | PairResult, view0: View | ScanCloud, view1: View | ScanCloud,
+                options: RegisterOptions | None = None) -> PairResult:
+    """A pair registered to the end: a result that passes as it is; else FPFH + RANSAC
+    (when the fallback is on, or nothing was tried) and the remaining hypotheses (a
+    PairResult has none), the last resorts after FPFH + RANSAC; the best candidate wins."""
+    options = options or RegisterOptions()
+    if isinstance(first, PairResult):
+        first = FirstLine(first, iter(()))
+    if first.ok:
+        return first.result
+    source, target = _prepare(view0, view1)
+    candidates = list(first.result.candidates) if first.result is not None else []
+    fallback = first.result is not None and first.result.fallback_used
+    for hypothesis in first.rest:
         if hypothesis.last_resort and options.fallback and not fallback:
             candidates.append(_global(source, target, options))
             fallback = True
