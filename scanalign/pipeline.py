@@ -201,6 +201,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     first, tried = _turntable_first(clouds, first, options, progress)
     t_turntable = clock.lap()
     pairs = _finish(clouds, first, options, progress)
+    del first  # its unfinished hypotheses hold the network's estimates (full-resolution flow)
     t_pairwise += clock.lap()
     pairs, step, rechecked = _turntable(clouds, pairs, options, progress, tried)
     t_turntable += clock.lap()
@@ -394,20 +395,26 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress,
     twice, once for the full turn it would complete: on a 4-view turntable one right
     pair then outvotes two wrong ones, and repairs the pairs that failed (it overrules
     no pair that passed: see `CommonStep.overrules`).
-    tried: the pairs `_turntable_first` registered from a step; those it repaired do not
-    vote (their pose is the step's), and none is registered from the same step twice.
+    tried: the pairs `_turntable_first` registered from a step (they count as rechecked);
+    those whose pose came from it do not vote, and none is registered from the same step
+    twice.
     """
     if options.turntable is None:
         return pairs, None, ()
     tried = tried or {}
-    voters = [pair for i, pair in enumerate(pairs) if not (i in tried and pair[1].ok)]
+    voters = [pair for i, pair in enumerate(pairs) if not (i in tried and _from_step(pair[1]))]
     step = common_step([result.T_1_from_0 for _, result in voters], clouds[0].size,
                        options.turntable, _turn_votes(voters, len(clouds), options))
-    if step is None:
+    if step is None:  # never after `_turntable_first` found one: its voters all vote here
         return pairs, None, ()
     pairs, step, rechecked = _recheck(clouds, pairs, range(len(pairs)), step, options, progress,
                                       _open_turn(pairs, step, len(clouds), options), tried)
     return pairs, step, tuple(sorted({*rechecked, *(pairs[i][0][:2] for i in tried)}))
+
+
+def _from_step(result: PairResult) -> bool:
+    """Whether the pair's pose came from a turntable step (ICP from it, or the step)."""
+    return result.method in (TURNTABLE_METHOD, FIXED_STEP_METHOD)
 
 
 def _open_turn(pairs: list[_Pair], step: CommonStep, n_views: int, options: AlignOptions) -> bool:

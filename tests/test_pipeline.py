@@ -1,7 +1,9 @@
 """align_sequence end to end on small rendered turntables, and its written outputs."""
 
 import dataclasses
+import gc
 import json
+import weakref
 
 import cv2
 import numpy as np
@@ -185,6 +187,32 @@ class TestAlignSequence:
         assert [p.method for p in result.pairs] == [GLOBAL_METHOD] * 2
         assert all(p.fallback_used and p.registered for p in result.pairs)
         assert max(world_errors_deg(result, views).values()) < 0.5
+
+    def test_the_estimates_are_let_go_before_fusion(self):
+        # A network estimate holds the pair's flow at full resolution: once its pair is
+        # registered, nothing should keep it (passed or not) through the later stages.
+        class Estimate:
+            def __init__(self, T):
+                self.T = T
+
+        alive = []
+
+        def estimator(v0: View, v1: View) -> list[PoseHypothesis]:
+            estimate = Estimate(gt_T_1_from_0(v0, v1))
+            alive.append(weakref.ref(estimate))
+            wrong = perturbed(estimate.T, v0, 100.0, axis=(0, 1, 0)) if len(alive) % 2 else estimate.T
+            return [PoseHypothesis("net", wrong),
+                    PoseHypothesis("refined", lambda: estimate.T, last_resort=True)]
+
+        held_at_fusion = []
+
+        def progress(stage, done, total, status):
+            if stage == "fuse" and done == 0:
+                gc.collect()
+                held_at_fusion.append(sum(ref() is not None for ref in alive))
+
+        align_sequence(cached_turntable(4, 45), pose_estimator=estimator, progress=progress)
+        assert len(alive) >= 3 and held_at_fusion == [0]
 
     def test_turntable_step_repairs_a_pair_that_failed(self):
         views = cached_turntable(6, 45)

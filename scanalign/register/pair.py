@@ -135,19 +135,21 @@ def register_first_line(view0: View | ScanCloud, view1: View | ScanCloud,
             break
         candidates.append(_refine(hypothesis, source, target, options))
         if candidates[-1].verdict.ok:
+            # Nothing more will be drawn: let go of the hypotheses, which may hold the
+            # network's estimate (its flow at full resolution).
+            drawn = iter(())
             break
     result = PairResult(tuple(_rank(candidates)), False) if candidates else None
     return FirstLine(result, drawn)
 
 
-def finish_pair(first: FirstLine | PairResult, view0: View | ScanCloud, view1: View | ScanCloud,
+def finish_pair(first: FirstLine, view0: View | ScanCloud, view1: View | ScanCloud,
                 options: RegisterOptions | None = None) -> PairResult:
-    """A pair registered to the end: a result that passes as it is; else FPFH + RANSAC
-    (when the fallback is on, or nothing was tried) and the remaining hypotheses (a
-    PairResult has none), the last resorts after FPFH + RANSAC; the best candidate wins."""
+    """A pair registered to the end: a first line that passed as it is; else FPFH +
+    RANSAC (when the fallback is on, or nothing was tried) and the remaining hypotheses,
+    the last resorts after FPFH + RANSAC; the best candidate wins. It draws from
+    `first.rest`, so a FirstLine is finished once."""
     options = options or RegisterOptions()
-    if isinstance(first, PairResult):
-        first = FirstLine(first, iter(()))
     if first.ok:
         return first.result
     source, target = _prepare(view0, view1)

@@ -1,4 +1,5 @@
-"""register_pair: hypotheses refined and ranked, FPFH + RANSAC when the best one fails."""
+"""register_pair: hypotheses refined and ranked, FPFH + RANSAC when the best one fails;
+register_first_line and finish_pair, its two halves."""
 
 import numpy as np
 import pytest
@@ -8,7 +9,9 @@ from scanalign.register import (
     PoseHypothesis,
     RegisterOptions,
     ScanCloud,
+    finish_pair,
     identity_hypothesis,
+    register_first_line,
     register_pair,
 )
 from tests.register.scenes import cached_turntable, gt_T_1_from_0, perturbed, pose_errors
@@ -97,3 +100,38 @@ class TestRegisterPair:
         assert result.ok
         assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
         np.testing.assert_array_equal(result.best.T_init.shape, (4, 4))
+
+
+class TestFirstLineThenFinish:
+    def test_the_first_line_stops_before_a_last_resort_and_the_fallback(self, views, T_gt):
+        drawn = []
+
+        def hypotheses():
+            drawn.append("wrong")
+            yield PoseHypothesis("wrong", perturbed(T_gt, views[0], 90.0, axis=(0, 1, 0)))
+            drawn.append("refined")
+            yield PoseHypothesis("refined", lambda: perturbed(T_gt, views[0], 3.0), last_resort=True)
+
+        first = register_first_line(*views, hypotheses())
+        assert not first.ok and [c.name for c in first.result.candidates] == ["wrong"]
+        assert not first.result.fallback_used
+        # The last resort is drawn (cheap: its pose is deferred) but not refined.
+        assert drawn == ["wrong", "refined"]
+        result = finish_pair(first, *views)
+        assert result.fallback_used and result.ok and result.method == GLOBAL_METHOD
+        assert [c.name for c in result.candidates][-1] == "wrong"
+
+    def test_a_first_line_that_passed_is_finished_as_it_is(self, views, T_gt):
+        def hypotheses():
+            yield PoseHypothesis("right", perturbed(T_gt, views[0], 3.0))
+            raise AssertionError("a hypothesis after a passing one was drawn")
+
+        first = register_first_line(*views, hypotheses())
+        assert first.ok
+        assert finish_pair(first, *views) is first.result
+
+    def test_nothing_to_start_from_leaves_the_first_line_empty(self, views, T_gt):
+        first = register_first_line(*views, [])
+        assert first.result is None and not first.ok
+        result = finish_pair(first, *views, RegisterOptions(fallback=False))
+        assert result.fallback_used and result.method == GLOBAL_METHOD
