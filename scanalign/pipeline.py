@@ -326,7 +326,8 @@ def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
         first = register_first_line(clouds[k], clouds[k + 1], hypotheses, options.register)
         pairs.append(((k, k + 1, "odometry"), first))
-        status = _status(k, k + 1, first.result) if first.result else f"{k}->{k + 1} no start pose"
+        status = (_status(k, k + 1, first.result, "more starts") if first.result
+                  else f"{k}->{k + 1} no start pose yet")
         progress("pairwise", k + 1, total, status)
     return pairs
 
@@ -358,7 +359,7 @@ def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, pro
         result = _with_step(first.result, clouds[s], clouds[t], step, options)
         pairs[i] = ((s, t, kind), FirstLine(result, first.rest))
         tried[i] = step.T
-        progress("turntable", done + 1, len(redo), _status(s, t, result))
+        progress("turntable", done + 1, len(redo), _status(s, t, result, "the fallback"))
     return pairs, tried
 
 
@@ -377,8 +378,10 @@ def _finish(clouds, pairs: list[_FirstPair], options: AlignOptions, progress) ->
     return done
 
 
-def _status(source: int, target: int, result: PairResult) -> str:
-    state = "ok" if result.ok else "FAILED"
+def _status(source: int, target: int, result: PairResult, pending: str = "") -> str:
+    """A pair's progress line; `pending`: what a pair that failed tries next (else it
+    failed for good)."""
+    state = "ok" if result.ok else f"failed, {pending} next" if pending else "FAILED"
     return f"{source}->{target} {result.method} fitness {result.best.icp.fitness:.2f} {state}"
 
 
