@@ -49,7 +49,6 @@ from scanalign.register import (
     reconsider,
     refine_jointly,
     register_first_line,
-    register_pair,
     sequence_size,
 )
 from scanalign.scan import View
@@ -206,9 +205,11 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     pairs, step, rechecked = _turntable(clouds, pairs, options, progress, tried)
     t_turntable += clock.lap()
     loop = _wants_loop(pairs, step, len(views), options)
-    pairs += _closures(views, clouds, pairs, loop, options, pose_estimator, progress)
+    closures, tried_loop = _closures(views, clouds, pairs, loop, options, pose_estimator,
+                                     progress, step)
+    pairs += closures
     pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
-                                                  options, progress)
+                                                  options, progress, tried_loop)
     rechecked += tuple(key for key in rechecked_loop if key not in rechecked)
     t_loop = clock.lap()
     graph = _optimise(views, pairs, clouds[0].size, options, progress)
@@ -434,7 +435,7 @@ def _open_turn(pairs: list[_Pair], step: CommonStep, n_views: int, options: Alig
 
 def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None,
                     repaired: Sequence[tuple[int, int]], n_views: int, options: AlignOptions,
-                    progress):
+                    progress, tried: dict[int, np.ndarray] | None = None):
     """(pairs, common step or None, rechecked pairs) once the loop edge is registered.
 
     When the step makes a full turn in n_views steps, last -> first is one more step, so
@@ -442,6 +443,8 @@ def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None,
     step in common, or one too weak to overrule a pair, the loop edge also counts towards
     one: on a 4-view turntable two right steps (one of them the loop) outvote two wrong
     ones that agree with nothing, and then every pair is rechecked from it.
+    tried: the loop edge `_closures` registered from the step already (it counts as
+    rechecked, and is not registered from the same step twice).
     """
     loop = [i for i, ((_, _, kind), _) in enumerate(pairs) if kind == "loop"]
     if options.turntable is None or not loop:
@@ -460,7 +463,10 @@ def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None,
             step = recount
     if step is None or not is_full_turn(step, n_views, options.turntable):
         return pairs, found, ()
-    return _recheck(clouds, pairs, loop if step is found else steps, step, options, progress)
+    tried = tried or {}
+    pairs, step, rechecked = _recheck(clouds, pairs, loop if step is found else steps, step,
+                                      options, progress, tried=tried)
+    return pairs, step, tuple(dict.fromkeys([*rechecked, *(pairs[i][0][:2] for i in tried)]))
 
 
 def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list[bool]:
@@ -523,9 +529,14 @@ def _wants_loop(pairs: list[_Pair], step: CommonStep | None, n_views: int,
 
 
 def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator,
-              progress) -> list[_Pair]:
-    """The skip edges (k -> k + 2) and the loop edge (last -> first) asked for, each
-    started from the chained odometry where it reaches both views."""
+              progress, step: CommonStep | None = None):
+    """(the closure pairs, {index in pairs + closures: the step T (4, 4) it was tried
+    from}): the skip edges (k -> k + 2) and the loop edge (last -> first) asked for,
+    each started from the chained odometry where it reaches both views. A loop edge
+    whose first starts fail tries the turntable `step` before FPFH + RANSAC and the
+    refined pose when the step comes round in the views and may overrule (as
+    `_turntable_first` does for the odometry; `_loop_turntable` would register it from
+    the step anyway)."""
     n = len(views)
     wanted: list[tuple[int, int, EdgeKind]] = []
     if options.skip_edges:
@@ -533,7 +544,9 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
     if loop:
         wanted.append((n - 1, 0, "loop"))
     chained = chain_poses(_edges(pairs), 0, np.eye(4))
-    closures = []
+    closures, tried = [], {}
+    early = (step is not None and options.turntable is not None and step.overrules(options.turntable)
+             and is_full_turn(step, n, options.turntable))
     if wanted:
         progress("loop closure", 0, len(wanted), "")
     for i, (s, t, kind) in enumerate(wanted):
@@ -541,10 +554,14 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
         if s in chained and t in chained:
             start = PoseHypothesis(CHAIN_METHOD, invert(chained[t]) @ chained[s])
         hypotheses = _hypotheses(views[s], views[t], estimator, start)
-        result = register_pair(clouds[s], clouds[t], hypotheses, options.register)
+        first = register_first_line(clouds[s], clouds[t], hypotheses, options.register)
+        if kind == "loop" and early and first.result is not None and not first.ok:
+            first = FirstLine(_with_step(first.result, clouds[s], clouds[t], step, options), first.rest)
+            tried[len(pairs) + i] = step.T
+        result = finish_pair(first, clouds[s], clouds[t], options.register)
         closures.append(((s, t, kind), result))
         progress("loop closure", i + 1, len(wanted), _status(s, t, result))
-    return closures
+    return closures, tried
 
 
 def _edges(pairs: list[_Pair]) -> list[PoseEdge]:
