@@ -125,7 +125,8 @@ POSE_HYPOTHESES = {PoseChoice.best: None, PoseChoice.three_step: ("3step",),
                    PoseChoice.procrustes: ("procrustes",), PoseChoice.refined: ("refined",),
                    PoseChoice.none: ()}
 POSE_HELP = ("Network pose(s) that start ICP: best = procrustes, then while each fails 3step, "
-             "FPFH + RANSAC and refined (procrustes re-estimated on reprojected views); "
+             "the turntable step (when the other pairs share one), FPFH + RANSAC and refined "
+             "(procrustes re-estimated on reprojected views); "
              "none = classical FPFH + RANSAC only.")
 LOOP_HELP = ("Close the loop last -> first (default: when the views go round); --no-loop also "
              "keeps the turntable prior from assuming a full turn.")
