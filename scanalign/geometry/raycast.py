@@ -7,11 +7,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
-import trimesh
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) area-weighted unit vertex normals of a triangle mesh."""
+    # Imported here: trimesh (and the networkx it brings) takes 0.3 s to import, and
+    # `align` needs it only for the refined pose, which most sequences never compute.
+    import trimesh
+
     return np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_normals)
 
 
