@@ -1,5 +1,8 @@
-"""`align` as stages: prepare -> pairwise -> turntable -> loop closure -> pose graph -> joint
-refinement -> fusion -> write.
+"""`align` as stages: prepare -> network -> pairwise (the first starts) -> turntable (the
+step, for the pairs that failed) -> fallback (FPFH + RANSAC, the refined pose) ->
+turntable (the recheck) -> loop closure -> pose graph -> joint refinement -> fusion ->
+write. StageTimes counts the network and the fallback in `pairwise`, both turntable
+steps in `turntable`, and the loop edge's own step in `loop`.
 
 `align_sequence` is the one entry point: views in, an AlignResult out (world poses, the
 report of every registered pair, the fused cloud, stage times, warnings);
@@ -150,8 +153,8 @@ class AlignResult:
     loop_correction_deg: the largest rotation the optimisation applied to a view;
     joint: what the joint refinement moved and held (None when off);
     turntable_step: the step common to most pairs, None when there is none;
-    rechecked: the pairs registered again from it (odometry, and the loop edge of a
-    full turn);
+    rechecked: the pairs tried from it (odometry, and the loop edge of a full turn),
+    whatever then registered them;
     object_size: scene units; world: which frame the world is.
     """
 

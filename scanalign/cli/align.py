@@ -182,7 +182,7 @@ def _summary(result, seconds: float, outputs) -> None:
                   f"{len(result.cloud.points)} points", soft_wrap=True)
     if result.turntable_step is not None:
         console.print(f"turntable step {result.turntable_step.angle_deg():.1f}°; "
-                      f"{len(result.rechecked)} pair(s) registered again from it")
+                      f"{len(result.rechecked)} pair(s) tried from it")
     console.print(f"time: prepare {t.prepare:.2f} s, pairwise {t.pairwise:.2f} s, "
                   f"turntable {t.turntable:.2f} s, loop {t.loop:.2f} s, "
                   f"graph {t.graph:.2f} s, joint {t.joint:.2f} s, fuse {t.fuse:.2f} s; "

@@ -12,7 +12,7 @@ import open3d as o3d
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) area-weighted unit vertex normals of a triangle mesh."""
     # Imported here: trimesh (and the networkx it brings) takes 0.3 s to import, and
-    # `align` needs it only for the refined pose, which most sequences never compute.
+    # `align` never needs it (the refined pose's reprojection brings its own normals).
     import trimesh
 
     return np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_normals)

@@ -40,7 +40,8 @@ passes its verdict: Procrustes first (within 5 degrees on more benchmark pairs t
 3 Step), then 3 Step, then the refined pose as a last resort, after FPFH + RANSAC: it
 costs up to four more network passes, and on symmetric objects it can settle on a wrong twin
 that passes the verdict (tried before FPFH + RANSAC, it lost 6 benchmark pairs that
-FPFH + RANSAC had right and won 1)."""
+FPFH + RANSAC had right and won 1). On a turntable `align` tries the common step between
+3 Step and FPFH + RANSAC (pipeline._turntable_first)."""
 
 
 def default_weights() -> Path:
