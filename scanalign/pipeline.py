@@ -360,25 +360,33 @@ def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, pro
         progress("turntable", 0, len(redo), "")
     for done, i in enumerate(redo):
         (s, t, kind), first = pairs[i]
-        result = _with_step(first.result, clouds[s], clouds[t], step, options)
-        pairs[i] = ((s, t, kind), FirstLine(result, first.rest))
+        first = _from_step_first(first, clouds[s], clouds[t], step, options)
+        pairs[i] = ((s, t, kind), first)
         tried[i] = step.T
-        progress("turntable", done + 1, len(redo), _status(s, t, result, "the fallback"))
+        progress("turntable", done + 1, len(redo), _status(s, t, first.result, "the fallback"))
     return pairs, tried
+
+
+def _from_step_first(first: FirstLine, source: ScanCloud, target: ScanCloud, step: CommonStep,
+                     options: AlignOptions) -> FirstLine:
+    """A pair that failed its first starts, registered from the turntable step before
+    `finish_pair` goes on to FPFH + RANSAC and the last resorts."""
+    return FirstLine(_with_step(first.result, source, target, step, options), first.rest)
 
 
 def _finish(clouds, pairs: list[_FirstPair], options: AlignOptions, progress) -> list[_Pair]:
     """The pairs that have not passed yet, registered to the end (`finish_pair`: FPFH +
     RANSAC and the last resorts)."""
-    left = [i for i, (_, first) in enumerate(pairs) if not first.ok]
+    left = sum(not first.ok for _, first in pairs)
     if left:
-        progress("fallback", 0, len(left), "")
-    done = []
+        progress("fallback", 0, left, "")
+    done, finished = [], 0
     for (s, t, kind), first in pairs:
         result = finish_pair(first, clouds[s], clouds[t], options.register)
         done.append(((s, t, kind), result))
         if not first.ok:
-            progress("fallback", left.index(len(done) - 1) + 1, len(left), _status(s, t, result))
+            finished += 1
+            progress("fallback", finished, left, _status(s, t, result))
     return done
 
 
@@ -414,9 +422,8 @@ def _turntable(clouds, pairs: list[_Pair], options: AlignOptions, progress,
                        options.turntable, _turn_votes(voters, len(clouds), options))
     if step is None:  # never after `_turntable_first` found one: its voters all vote here
         return pairs, None, ()
-    pairs, step, rechecked = _recheck(clouds, pairs, range(len(pairs)), step, options, progress,
-                                      _open_turn(pairs, step, len(clouds), options), tried)
-    return pairs, step, tuple(sorted({*rechecked, *(pairs[i][0][:2] for i in tried)}))
+    return _recheck(clouds, pairs, range(len(pairs)), step, options, progress,
+                    _open_turn(pairs, step, len(clouds), options), tried)
 
 
 def _from_step(result: PairResult) -> bool:
@@ -466,10 +473,8 @@ def _loop_turntable(clouds, pairs: list[_Pair], step: CommonStep | None,
             step = recount
     if step is None or not is_full_turn(step, n_views, options.turntable):
         return pairs, found, ()
-    tried = tried or {}
-    pairs, step, rechecked = _recheck(clouds, pairs, loop if step is found else steps, step,
-                                      options, progress, tried=tried)
-    return pairs, step, tuple(dict.fromkeys([*rechecked, *(pairs[i][0][:2] for i in tried)]))
+    return _recheck(clouds, pairs, loop if step is found else steps, step, options, progress,
+                    tried=tried)
 
 
 def _turn_votes(pairs: list[_Pair], n_views: int, options: AlignOptions) -> list[bool]:
@@ -486,7 +491,8 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
     """(pairs, step, rechecked pairs): the candidates that failed, and those that lie
     outside the step's window when the step may overrule them (or when the pairs that
     passed are `doubted`), registered again from it; a pair `tried` from this very step
-    already holds its candidates, which are only ranked again."""
+    already holds its candidates, which are only ranked again. The rechecked pairs, in
+    pair order, are those and every pair `tried` before."""
     size = clouds[0].size
     overrules = step.overrules(options.turntable) or doubted
     redo = [i for i in candidates if not pairs[i][1].ok or (
@@ -500,7 +506,7 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
         result = _with_step(result, clouds[s], clouds[t], step, options, again)
         pairs[i] = ((s, t, kind), result)
         progress("turntable", done + 1, len(redo), _status(s, t, result))
-    return pairs, step, tuple(pairs[i][0][:2] for i in redo)
+    return pairs, step, tuple(pairs[i][0][:2] for i in sorted({*redo, *(tried or {})}))
 
 
 def _with_step(result: PairResult, source: ScanCloud, target: ScanCloud, step: CommonStep,
@@ -559,7 +565,7 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
         hypotheses = _hypotheses(views[s], views[t], estimator, start)
         first = register_first_line(clouds[s], clouds[t], hypotheses, options.register)
         if kind == "loop" and early and first.result is not None and not first.ok:
-            first = FirstLine(_with_step(first.result, clouds[s], clouds[t], step, options), first.rest)
+            first = _from_step_first(first, clouds[s], clouds[t], step, options)
             tried[len(pairs) + i] = step.T
         result = finish_pair(first, clouds[s], clouds[t], options.register)
         closures.append(((s, t, kind), result))

@@ -154,7 +154,7 @@ def finish_pair(first: FirstLine, view0: View | ScanCloud, view1: View | ScanClo
         return first.result
     source, target = _prepare(view0, view1)
     candidates = list(first.result.candidates) if first.result is not None else []
-    fallback = first.result is not None and first.result.fallback_used
+    fallback = False  # a first line never runs FPFH + RANSAC
     for hypothesis in first.rest:
         if hypothesis.last_resort and options.fallback and not fallback:
             candidates.append(_global(source, target, options))
