@@ -30,9 +30,10 @@ from scanalign.evaluate.sequences import SequenceEvaluation
 from scanalign.evaluate.summary import ALL, GroupSummary
 from scanalign.io.atomic import write_bytes, write_json
 from scanalign.pipeline import CHAIN_METHOD, FIXED_STEP_METHOD, TURNTABLE_METHOD, StageTimes
-from scanalign.register import GLOBAL_METHOD
+from scanalign.register import AGREED_METHOD, GLOBAL_METHOD
 
-METHOD_FAMILIES = ("network", "FPFH + RANSAC", "turntable step", "chained odometry", "other")
+METHOD_FAMILIES = ("network", "FPFH + RANSAC", "agreed starts", "turntable step", "chained odometry",
+                   "other")
 
 DEFINITIONS = {
     "RRE": "rotation error arccos((tr(R^T R_gt) - 1) / 2), degrees",
@@ -249,11 +250,14 @@ def _median_of_measured(values: list[float]) -> float:
 def method_family(method: str) -> str:
     """Where the pose that registered a pair came from, as `pair_methods_table` groups
     it: the network's start poses (net-*), FPFH + RANSAC, the turntable step (refined by
-    ICP or not), the chained odometry (loop edges), or other (the identity)."""
+    ICP or not), the chained odometry (loop edges), or other (the identity); agreed
+    starts: the pose that starts of independent origins came to (pair.AGREED_METHOD)."""
     if method.startswith("net-"):
         return "network"
     if method == GLOBAL_METHOD:
         return "FPFH + RANSAC"
+    if method == AGREED_METHOD:
+        return "agreed starts"
     if method in (TURNTABLE_METHOD, FIXED_STEP_METHOD):
         return "turntable step"
     if method == CHAIN_METHOD:
@@ -278,8 +282,10 @@ def pair_methods_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
                  ("step deg", "pipeline", "pairs", *METHOD_FAMILIES, "not registered"),
                  tuple(rows),
                  "the start pose of the ICP result each pair kept; network: its Procrustes, "
-                 "3 Step or refined pose; turntable step: the step most pairs share, "
-                 "with or without ICP; chained odometry: the loop edge started from the chain")
+                 "3 Step or refined pose; agreed starts: the pose that the network's and "
+                 "FPFH + RANSAC's (or the chain's) starts came to; turntable step: the step most "
+                 "pairs share, with or without ICP; chained odometry: the loop edge started from "
+                 "the chain")
 
 
 def network_steps_table(steps: Sequence[NetworkStep],

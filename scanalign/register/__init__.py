@@ -15,6 +15,7 @@ from scanalign.register.options import (
     VerdictOptions,
 )
 from scanalign.register.pair import (
+    AGREED_METHOD,
     GLOBAL_METHOD,
     Candidate,
     FirstLine,
@@ -29,7 +30,8 @@ from scanalign.register.pair import (
 from scanalign.register.verdict import Verdict, judge, visibility_violation
 
 __all__ = [
-    "GLOBAL_METHOD", "Candidate", "FirstLine", "GlobalOptions", "IcpOptions", "IcpResult", "IcpStage",
+    "AGREED_METHOD", "GLOBAL_METHOD", "Candidate", "FirstLine", "GlobalOptions", "IcpOptions",
+    "IcpResult", "IcpStage",
     "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud",
     "Verdict", "VerdictOptions", "finish_pair", "fpfh_ransac", "identity_hypothesis", "judge",
     "object_size", "sequence_size", "reconsider", "refine_icp", "refine_jointly",

@@ -77,6 +77,9 @@ class VerdictOptions:
     whose background is not empty); max_correction_deg and max_correction_shift
     (fraction of the size): how far ICP may move an informative start pose before the
     two are said to disagree.
+    agreement_deg and agreement_shift (fraction of the size): how close the refined
+    poses of two independent starts (the network's and FPFH + RANSAC's) must come to
+    count as one pose (`pair.agreed_hypothesis`).
     """
 
     min_fitness: float = 0.2
@@ -84,6 +87,8 @@ class VerdictOptions:
     max_violation: float = 0.15
     max_correction_deg: float = 10.0
     max_correction_shift: float = 0.1
+    agreement_deg: float = 1.0
+    agreement_shift: float = 0.01
 
 
 @dataclass(frozen=True)

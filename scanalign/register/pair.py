@@ -12,10 +12,12 @@ from scanalign.register.cloud import ScanCloud, object_size
 from scanalign.register.global_registration import fpfh_ransac
 from scanalign.register.icp import IcpResult, evaluate_pose, refine_icp
 from scanalign.register.options import RegisterOptions
-from scanalign.register.verdict import Verdict, contradicts_views, is_lost, judge
+from scanalign.register.verdict import Verdict, contradicts_views, correction, is_lost, judge
 from scanalign.scan import View
 
 GLOBAL_METHOD = "fpfh"
+AGREED_METHOD = "agreed"
+"""ICP from the pose that independent starts came to (`agreed_hypothesis`)."""
 
 
 @dataclass(frozen=True)
@@ -148,7 +150,8 @@ def finish_pair(first: FirstLine, view0: View | ScanCloud, view1: View | ScanClo
     """A pair registered to the end: a first line that passed as it is; else FPFH +
     RANSAC (when the fallback is on, or nothing was tried) and the remaining hypotheses,
     the last resorts after FPFH + RANSAC; the best candidate wins. It draws from
-    `first.rest`, so a FirstLine is finished once."""
+    `first.rest`, so a FirstLine is finished once. When no candidate passes, the pose
+    that two of independent origins came to starts ICP once more (`agreed_hypothesis`)."""
     options = options or RegisterOptions()
     if first.ok:
         return first.result
@@ -168,7 +171,45 @@ def finish_pair(first: FirstLine, view0: View | ScanCloud, view1: View | ScanClo
     if not fallback and (not candidates or (options.fallback and not passed)):
         candidates.append(_global(source, target, options))
         fallback = True
+    if not any(c.verdict.ok for c in candidates):
+        agreed = agreed_hypothesis(candidates, source, target, options)
+        if agreed is not None:
+            candidates.append(_refine(agreed, source, target, options))
     return PairResult(tuple(_rank(candidates)), fallback)
+
+
+def agreed_hypothesis(candidates: Sequence[Candidate], source: ScanCloud, target: ScanCloud,
+                      options: RegisterOptions) -> PoseHypothesis | None:
+    """The refined pose that two candidates of independent origins (the network's poses
+    against FPFH + RANSAC's, say) came to, within options.verdict.agreement_deg and
+    agreement_shift of each other; None when no two agree.
+
+    A start that ICP moves far fails its verdict, since on its own it may have slid to
+    another fit; two unrelated starts that slide to the same pose have found one basin
+    instead. The pose starts ICP once more, uninformative (its correction proves nothing),
+    so that the fit and the visibility check decide. The network's poses count as one
+    origin: they share one flow, and a wrong flow gives them the same wrong twin (on the
+    benchmark's sensor sets, Procrustes and 3 Step agreed on a pose 144 degrees off).
+    Of the agreeing pairs, the one whose better candidate scores highest gives the pose.
+    """
+    best: tuple[float, Candidate] | None = None
+    for a, b in itertools.combinations(candidates, 2):
+        if _origin(a.name) == _origin(b.name):
+            continue
+        angle, shift = correction(a.icp.T_1_from_0, b.icp.T_1_from_0, source, target)
+        if angle > options.verdict.agreement_deg or shift > options.verdict.agreement_shift:
+            continue
+        better = max((a, b), key=lambda c: c.verdict.score)
+        if best is None or better.verdict.score > best[0]:
+            best = (better.verdict.score, better)
+    if best is None:
+        return None
+    return PoseHypothesis(AGREED_METHOD, best[1].icp.T_1_from_0, informative=False)
+
+
+def _origin(method: str) -> str:
+    """What a start pose came from: the network for all its poses (net-*), else the method."""
+    return "network" if method.startswith("net-") else method
 
 
 def _global(source: ScanCloud, target: ScanCloud, options: RegisterOptions) -> Candidate:

@@ -149,7 +149,7 @@ def test_stage_times_table_takes_medians_and_the_slowest_total(sequence_evaluati
 @pytest.mark.parametrize("method, family", [
     ("net-procrustes", "network"), ("net-refined", "network"), ("fpfh", "FPFH + RANSAC"),
     ("turntable", "turntable step"), ("turntable-fixed", "turntable step"),
-    ("chain", "chained odometry"), ("identity", "other")])
+    ("chain", "chained odometry"), ("agreed", "agreed starts"), ("identity", "other")])
 def test_method_family(method, family):
     assert method_family(method) == family
 

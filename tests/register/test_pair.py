@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from scanalign.register import (
+    AGREED_METHOD,
     GLOBAL_METHOD,
     PoseHypothesis,
     RegisterOptions,
@@ -135,3 +136,35 @@ class TestFirstLineThenFinish:
         assert first.result is None and not first.ok
         result = finish_pair(first, *views, RegisterOptions(fallback=False))
         assert result.fallback_used and result.method == GLOBAL_METHOD
+
+
+class TestAgreedStarts:
+    """Starts too far off to be believed alone (ICP moves them beyond the verdict's
+    correction limit), which ICP brings to one pose."""
+
+    @staticmethod
+    def far_starts(T_gt, view, names):
+        return [PoseHypothesis(names[0], perturbed(T_gt, view, 16.0)),
+                PoseHypothesis(names[1], perturbed(T_gt, view, 16.0, axis=(0, 1, 0)))]
+
+    def test_starts_of_independent_origins_that_meet_are_believed(self, views, T_gt):
+        hypotheses = self.far_starts(T_gt, views[0], ("net-procrustes", "chain"))
+        result = register_pair(*views, hypotheses, RegisterOptions(fallback=False))
+        assert result.ok and result.method == AGREED_METHOD
+        assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
+        assert not any(c.verdict.ok for c in result.candidates if c.name != AGREED_METHOD)
+        assert result.best.verdict.correction_deg is None  # judged as an uninformative start
+
+    def test_the_network_poses_are_one_origin(self, views, T_gt):
+        # Procrustes and 3 Step share one flow: their meeting proves nothing.
+        hypotheses = self.far_starts(T_gt, views[0], ("net-procrustes", "net-3step"))
+        result = register_pair(*views, hypotheses, RegisterOptions(fallback=False))
+        assert not result.ok
+        assert AGREED_METHOD not in [c.name for c in result.candidates]
+
+    def test_starts_that_end_apart_do_not_agree(self, views, T_gt):
+        right = PoseHypothesis("net-procrustes", perturbed(T_gt, views[0], 16.0))
+        wrong = PoseHypothesis("chain", perturbed(T_gt, views[0], 120.0, axis=(1, 0, 0)))
+        result = register_pair(*views, [right, wrong], RegisterOptions(fallback=False))
+        assert not result.ok
+        assert AGREED_METHOD not in [c.name for c in result.candidates]
