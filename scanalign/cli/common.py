@@ -125,9 +125,9 @@ POSE_HYPOTHESES = {PoseChoice.best: None, PoseChoice.three_step: ("3step",),
                    PoseChoice.procrustes: ("procrustes",), PoseChoice.refined: ("refined",),
                    PoseChoice.none: ()}
 POSE_HELP = ("Network pose(s) that start ICP: best = procrustes, then while each fails 3step, "
-             "the turntable step (when the other pairs share one), FPFH + RANSAC and refined "
-             "(procrustes re-estimated on reprojected views); "
-             "none = classical FPFH + RANSAC only.")
+             "the turntable step (when the other pairs share one), FPFH + RANSAC, refined "
+             "(procrustes re-estimated on reprojected views) and the pose two failed starts "
+             "of independent origins agree on; none = classical FPFH + RANSAC only.")
 LOOP_HELP = ("Close the loop last -> first (default: when the views go round); --no-loop also "
              "keeps the turntable prior from assuming a full turn.")
 SKIP_EDGES_HELP = "Also register k -> k+2."

@@ -282,8 +282,9 @@ def pair_methods_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
                  ("step deg", "pipeline", "pairs", *METHOD_FAMILIES, "not registered"),
                  tuple(rows),
                  "the start pose of the ICP result each pair kept; network: its Procrustes, "
-                 "3 Step or refined pose; agreed starts: the pose that the network's and "
-                 "FPFH + RANSAC's (or the chain's) starts came to; turntable step: the step most "
+                 "3 Step or refined pose; agreed starts: the pose that two failed starts of "
+                 "independent origins (the network, FPFH + RANSAC, the chain) came to; "
+                 "turntable step: the step most "
                  "pairs share, with or without ICP; chained odometry: the loop edge started from "
                  "the chain")
 

@@ -21,6 +21,7 @@ from scanalign.register.pair import (
     FirstLine,
     PairResult,
     PoseHypothesis,
+    agreed_hypothesis,
     finish_pair,
     identity_hypothesis,
     reconsider,
@@ -33,7 +34,8 @@ __all__ = [
     "AGREED_METHOD", "GLOBAL_METHOD", "Candidate", "FirstLine", "GlobalOptions", "IcpOptions",
     "IcpResult", "IcpStage",
     "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud",
-    "Verdict", "VerdictOptions", "finish_pair", "fpfh_ransac", "identity_hypothesis", "judge",
+    "Verdict", "VerdictOptions", "agreed_hypothesis", "finish_pair", "fpfh_ransac",
+    "identity_hypothesis", "judge",
     "object_size", "sequence_size", "reconsider", "refine_icp", "refine_jointly",
     "register_first_line", "register_pair", "visibility_violation",
 ]

@@ -167,49 +167,66 @@ def finish_pair(first: FirstLine, view0: View | ScanCloud, view1: View | ScanClo
         candidates.append(_refine(hypothesis, source, target, options))
         if candidates[-1].verdict.ok:
             break
-    passed = any(c.verdict.ok for c in candidates)
-    if not fallback and (not candidates or (options.fallback and not passed)):
+    if not fallback and (not candidates or (options.fallback and not _passed(candidates))):
         candidates.append(_global(source, target, options))
         fallback = True
-    if not any(c.verdict.ok for c in candidates):
+    if not _passed(candidates):
         agreed = agreed_hypothesis(candidates, source, target, options)
         if agreed is not None:
             candidates.append(_refine(agreed, source, target, options))
     return PairResult(tuple(_rank(candidates)), fallback)
 
 
+def _passed(candidates: Sequence[Candidate]) -> bool:
+    return any(c.verdict.ok for c in candidates)
+
+
 def agreed_hypothesis(candidates: Sequence[Candidate], source: ScanCloud, target: ScanCloud,
                       options: RegisterOptions) -> PoseHypothesis | None:
-    """The refined pose that two candidates of independent origins (the network's poses
-    against FPFH + RANSAC's, say) came to, within options.verdict.agreement_deg and
-    agreement_shift of each other; None when no two agree.
+    """The pose that ICP brought two candidates of independent origins to (the network's
+    pose and FPFH + RANSAC's, say), within options.verdict.agreement_deg and
+    agreement_shift of each other, as an uninformative start; None when no two agree.
 
-    A start that ICP moves far fails its verdict, since on its own it may have slid to
-    another fit; two unrelated starts that slide to the same pose have found one basin
-    instead. The pose starts ICP once more, uninformative (its correction proves nothing),
-    so that the fit and the visibility check decide. The network's poses count as one
-    origin: they share one flow, and a wrong flow gives them the same wrong twin (on the
-    benchmark's sensor sets, Procrustes and 3 Step agreed on a pose 144 degrees off).
-    Of the agreeing pairs, the one whose better candidate scores highest gives the pose.
+    A start that ICP moves far fails its verdict (and one moved beyond 1.5 times the
+    limit is not refined past the coarse level: the poses compared may be that level's),
+    since on its own it may have slid to another fit. Two starts further apart than ICP
+    may move one (options.verdict.max_correction_deg, max_correction_shift) that slide to
+    the same pose have found one basin instead. ICP starts once more from it, and fit,
+    RMSE and visibility decide; its correction proves nothing. Only candidates that fit
+    (fitness) and contradict neither view (visibility) take part: refined again, one
+    that fails those would fail again. The network's poses count as one origin: they
+    share one flow, and a wrong flow gives them the same wrong twin (on the benchmark's
+    sensor sets, Procrustes and 3 Step agreed on a pose 144 degrees off); so do the
+    turntable step's two starts. Of the agreeing pairs, the best-scoring candidate among
+    them gives the pose.
     """
-    best: tuple[float, Candidate] | None = None
-    for a, b in itertools.combinations(candidates, 2):
+    verdict = options.verdict
+    eligible = [c for c in candidates
+                if c.verdict.fitness >= verdict.min_fitness and c.verdict.violation <= verdict.max_violation]
+    best: Candidate | None = None
+    for a, b in itertools.combinations(eligible, 2):
         if _origin(a.name) == _origin(b.name):
             continue
+        apart, apart_shift = correction(a.T_init, b.T_init, source, target)
+        if apart <= verdict.max_correction_deg and apart_shift <= verdict.max_correction_shift:
+            continue
         angle, shift = correction(a.icp.T_1_from_0, b.icp.T_1_from_0, source, target)
-        if angle > options.verdict.agreement_deg or shift > options.verdict.agreement_shift:
+        if angle > verdict.agreement_deg or shift > verdict.agreement_shift:
             continue
         better = max((a, b), key=lambda c: c.verdict.score)
-        if best is None or better.verdict.score > best[0]:
-            best = (better.verdict.score, better)
+        if best is None or better.verdict.score > best.verdict.score:
+            best = better
     if best is None:
         return None
-    return PoseHypothesis(AGREED_METHOD, best[1].icp.T_1_from_0, informative=False)
+    return PoseHypothesis(AGREED_METHOD, best.icp.T_1_from_0, informative=False)
 
 
 def _origin(method: str) -> str:
-    """What a start pose came from: the network for all its poses (net-*), else the method."""
-    return "network" if method.startswith("net-") else method
+    """What a start pose came from: the network for all its poses (net-*), the turntable
+    step for its two (pipeline's `turntable` and `turntable-fixed`), else the method."""
+    if method.startswith("net-"):
+        return "network"
+    return "turntable" if method.startswith("turntable") else method
 
 
 def _global(source: ScanCloud, target: ScanCloud, options: RegisterOptions) -> Candidate:

@@ -102,8 +102,8 @@ def judge(icp: IcpResult, T_init: np.ndarray, informative: bool, source: ScanClo
 
 def correction(T: np.ndarray, T_init: np.ndarray, source: ScanCloud,
                target: ScanCloud) -> tuple[float, float]:
-    """How far refinement moved a start pose: (degrees, centroid shift as a fraction of
-    the object size)."""
+    """How far T is from T_init (both (4, 4) T_1_from_0; how far refinement moved a start
+    pose): (degrees, shift of the source centroid as a fraction of the object size)."""
     angle = rotation_angle_deg((T @ invert(T_init))[:3, :3])
     shift = _centroid_shift(source, T, T_init) / max(source.size, target.size)
     return angle, shift

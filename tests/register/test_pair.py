@@ -154,6 +154,21 @@ class TestAgreedStarts:
         assert pose_errors(result.T_1_from_0, T_gt)[0] < 0.5
         assert not any(c.verdict.ok for c in result.candidates if c.name != AGREED_METHOD)
         assert result.best.verdict.correction_deg is None  # judged as an uninformative start
+        # It starts where ICP brought the two, not from either start.
+        assert pose_errors(result.best.T_init, T_gt)[0] < 1.0
+
+    def test_one_start_under_two_names_is_no_agreement(self, views, T_gt):
+        start = perturbed(T_gt, views[0], 16.0)
+        hypotheses = [PoseHypothesis("net-procrustes", start), PoseHypothesis("chain", start)]
+        result = register_pair(*views, hypotheses, RegisterOptions(fallback=False))
+        assert not result.ok
+        assert AGREED_METHOD not in [c.name for c in result.candidates]
+
+    def test_nothing_is_agreed_once_a_start_passes(self, views, T_gt):
+        # The network's start fails (ICP moves it too far); FPFH + RANSAC passes.
+        result = register_pair(*views, [PoseHypothesis("net-procrustes", perturbed(T_gt, views[0], 16.0))])
+        assert result.ok and result.method == GLOBAL_METHOD
+        assert [c.name for c in result.candidates] == [GLOBAL_METHOD, "net-procrustes"]
 
     def test_the_network_poses_are_one_origin(self, views, T_gt):
         # Procrustes and 3 Step share one flow: their meeting proves nothing.
