@@ -26,19 +26,31 @@ def sequence_size(views) -> float:
     return float(np.median([object_size(v.points()) for v in views]))
 
 
-def grid_spacing(vertices: np.ndarray, mask: np.ndarray) -> float:
-    """Median distance between valid neighbouring pixels (rows and columns) of a vertex map.
+SAMPLING_STRIDE = 8
+"""Pixels apart at which `ScanCloud.sampling` measures the grid: range noise of std s
+adds about 2 s^2 / k^2 to a squared spacing measured k pixels apart, so at 8 it is 64
+times smaller than between neighbours (640x480 with a sensor's noise: 0.0049 of the
+object size between neighbours, 0.0020 at 8 pixels, 0.0018 without the noise; clean
+views measure the same at 1 and 8 within 2 %)."""
+DENOISING_VOXEL = 1.5
+"""A voxel at least this many sampling spacings wide merges points (and averages their
+noise) even where noise has widened the measured spacing beyond it."""
+
+
+def grid_spacing(vertices: np.ndarray, mask: np.ndarray, stride: int = 1) -> float:
+    """Median distance between valid pixels `stride` apart (along rows and columns) of a
+    vertex map, over the stride: the spacing of neighbouring pixels' points.
 
     vertices: (H, W, 3), mask: (H, W) bool. Depth jumps are rare enough not to move the
     median. Returns scene units.
     """
     steps = []
     for axis in (0, 1):
-        a = vertices.take(range(vertices.shape[axis] - 1), axis=axis)
-        b = vertices.take(range(1, vertices.shape[axis]), axis=axis)
-        both = mask.take(range(mask.shape[axis] - 1), axis=axis) & mask.take(
-            range(1, mask.shape[axis]), axis=axis)
-        steps.append(np.linalg.norm(a[both] - b[both], axis=-1))
+        n = vertices.shape[axis]
+        a = vertices.take(range(n - stride), axis=axis)
+        b = vertices.take(range(stride, n), axis=axis)
+        both = mask.take(range(n - stride), axis=axis) & mask.take(range(stride, n), axis=axis)
+        steps.append(np.linalg.norm(a[both] - b[both], axis=-1) / stride)
     return float(np.median(np.concatenate(steps)))
 
 
@@ -55,7 +67,9 @@ class ScanCloud:
 
     full: the view's valid points with their normals (camera frame, scene units);
     size: the object size used for every relative length (scene units);
-    spacing: median distance of neighbouring pixels' points (scene units);
+    spacing: median distance of neighbouring pixels' points (scene units), which range
+    noise widens; sampling: the same measured SAMPLING_STRIDE pixels apart, almost free
+    of the noise (at most `spacing`);
     sample, sample_normals: (M, 3) float64 at most SAMPLE_POINTS of the points, evenly
     strided, and their normals, for the verdict's visibility check, with depth: (H, W)
     the view's range map (0 = no data) and K: (3, 3) its intrinsics.
@@ -66,6 +80,7 @@ class ScanCloud:
     full: o3d.geometry.PointCloud
     size: float
     spacing: float
+    sampling: float
     sample: np.ndarray
     sample_normals: np.ndarray
     depth: np.ndarray
@@ -82,13 +97,19 @@ class ScanCloud:
         points, normals = vertices[mask], view.normals[mask]
         size = size if size is not None else object_size(points)
         stride = max(1, len(points) // SAMPLE_POINTS)
-        return cls(to_open3d(points, normals), size, grid_spacing(vertices, mask),
+        spacing = grid_spacing(vertices, mask)
+        sampling = min(spacing, grid_spacing(vertices, mask, SAMPLING_STRIDE))
+        return cls(to_open3d(points, normals), size, spacing, sampling,
                    points[::stride].astype(np.float64), normals[::stride].astype(np.float64),
                    view.depth, np.asarray(view.K, dtype=np.float64))
 
     def keeps_every_point(self, voxel: float) -> bool:
-        """Whether `at(voxel)` is the full cloud: a voxel no larger than the point spacing."""
-        return voxel <= self.spacing
+        """Whether `at(voxel)` is the full cloud: a voxel no larger than the point spacing,
+        unless it is DENOISING_VOXEL sampling spacings wide, where noise has widened the
+        spacing: there it thins the cloud and averages some of the noise (on a sensor's
+        640x480 sequences a view's 85 000 points became 64 000 at the finest ICP level,
+        and the median view error went from 0.213 to 0.195 degrees, 5 % faster)."""
+        return voxel <= self.spacing and voxel < DENOISING_VOXEL * self.sampling
 
     def at(self, voxel: float) -> o3d.geometry.PointCloud:
         """The cloud downsampled to `voxel` (scene units); the full cloud if voxel <= spacing."""

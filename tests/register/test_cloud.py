@@ -45,3 +45,21 @@ class TestScanCloud:
         assert cloud.at(0.05 * cloud.size) is coarse
         assert len(coarse.points) < len(cloud.full.points) / 4
         assert cloud.at(cloud.spacing / 2) is cloud.full
+
+    def test_range_noise_widens_the_spacing_but_not_the_sampling(self, view):
+        import dataclasses
+
+        clean = ScanCloud.from_view(view)
+        rng = np.random.default_rng(0)
+        noise = rng.normal(0.0, 2.5 * clean.spacing, view.depth.shape).astype(np.float32)
+        noisy_view = dataclasses.replace(view, depth=np.where(view.mask, view.depth + noise, 0.0))
+        noisy = ScanCloud.from_view(noisy_view, clean.size)
+        assert noisy.spacing > 2.0 * clean.spacing
+        assert noisy.sampling == pytest.approx(clean.sampling, rel=0.15)
+        assert clean.sampling == pytest.approx(clean.spacing, rel=0.05)
+        # A voxel below the widened spacing but two sampling spacings wide thins the
+        # noisy cloud; a voxel below the clean spacing keeps every clean point.
+        voxel = 2.0 * clean.sampling
+        assert voxel < noisy.spacing
+        assert len(noisy.at(voxel).points) < 0.9 * len(noisy.full.points)
+        assert clean.at(0.9 * clean.spacing) is clean.full
