@@ -57,9 +57,18 @@ def grid_spacing(vertices: np.ndarray, mask: np.ndarray, stride: int = 1) -> flo
 def sampling_spacing(vertices: np.ndarray, mask: np.ndarray) -> float:
     """`grid_spacing` measured SAMPLING_STRIDE pixels apart, on every (stride / 2)-th row
     and column only: the same median within 2 % on the benchmark's views, and at 640x480
-    2 ms a view instead of 25. vertices: (H, W, 3), mask: (H, W) bool; scene units."""
+    2 ms a view instead of 25. vertices: (H, W, 3), mask: (H, W) bool; scene units, NaN
+    without two valid pixels that far apart."""
     step = SAMPLING_STRIDE // 2
-    return grid_spacing(vertices[::step, ::step], mask[::step, ::step], stride=2) / step
+    sub_vertices, sub_mask = vertices[::step, ::step], mask[::step, ::step]
+    if not _has_pair(sub_mask):
+        return float("nan")
+    return grid_spacing(sub_vertices, sub_mask, stride=2) / step
+
+
+def _has_pair(mask: np.ndarray, stride: int = 2) -> bool:
+    """Whether two valid pixels of (H, W) `mask` lie `stride` apart along a row or column."""
+    return bool((mask[stride:] & mask[:-stride]).any() or (mask[:, stride:] & mask[:, :-stride]).any())
 
 
 def to_open3d(points: np.ndarray, normals: np.ndarray) -> o3d.geometry.PointCloud:
@@ -106,7 +115,9 @@ class ScanCloud:
         size = size if size is not None else object_size(points)
         stride = max(1, len(points) // SAMPLE_POINTS)
         spacing = grid_spacing(vertices, mask)
-        sampling = min(spacing, sampling_spacing(vertices, mask))
+        sampling = sampling_spacing(vertices, mask)
+        # A view too small or sparse for pixels 8 apart has no sampling of its own (NaN).
+        sampling = min(spacing, sampling) if np.isfinite(sampling) else spacing
         return cls(to_open3d(points, normals), size, spacing, sampling,
                    points[::stride].astype(np.float64), normals[::stride].astype(np.float64),
                    view.depth, np.asarray(view.K, dtype=np.float64))
@@ -120,7 +131,8 @@ class ScanCloud:
         return voxel <= self.spacing and voxel < DENOISING_VOXEL * self.sampling
 
     def at(self, voxel: float) -> o3d.geometry.PointCloud:
-        """The cloud downsampled to `voxel` (scene units); the full cloud if voxel <= spacing."""
+        """The cloud downsampled to `voxel` (scene units); the full cloud where
+        `keeps_every_point`."""
         if self.keeps_every_point(voxel):
             return self.full
         if voxel not in self._levels:

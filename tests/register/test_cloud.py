@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from scanalign.register.cloud import ScanCloud, object_size
+from scanalign.register.cloud import DENOISING_VOXEL, ScanCloud, object_size
 from tests.register.scenes import cached_turntable
 
 
@@ -57,9 +57,18 @@ class TestScanCloud:
         assert noisy.spacing > 2.0 * clean.spacing
         assert noisy.sampling == pytest.approx(clean.sampling, rel=0.15)
         assert clean.sampling == pytest.approx(clean.spacing, rel=0.05)
-        # A voxel below the widened spacing but two sampling spacings wide thins the
-        # noisy cloud; a voxel below the clean spacing keeps every clean point.
-        voxel = 2.0 * clean.sampling
-        assert voxel < noisy.spacing
-        assert len(noisy.at(voxel).points) < 0.9 * len(noisy.full.points)
-        assert clean.at(0.9 * clean.spacing) is clean.full
+        # Below the widened spacing, a voxel DENOISING_VOXEL sampling spacings wide thins
+        # the noisy cloud; a narrower one keeps every point.
+        wide = DENOISING_VOXEL * noisy.sampling
+        assert wide < noisy.spacing
+        assert len(noisy.at(wide).points) < 0.9 * len(noisy.full.points)
+        assert noisy.at(0.9 * wide) is noisy.full
+
+    def test_a_view_too_small_for_the_sampling_stride_falls_back_to_its_spacing(self, view):
+        import dataclasses
+
+        mask = np.zeros_like(view.mask)
+        mask[40:44, 40:44] = view.mask[40:44, 40:44]
+        tiny = dataclasses.replace(view, depth=np.where(mask, view.depth, 0.0))
+        cloud = ScanCloud.from_view(tiny, 1.0)
+        assert np.isfinite(cloud.sampling) and cloud.sampling == cloud.spacing
