@@ -284,9 +284,8 @@ def pair_methods_table(evaluations: Sequence[SequenceEvaluation]) -> Table:
                  "the start pose of the ICP result each pair kept; network: its Procrustes, "
                  "3 Step or refined pose; agreed starts: the pose that two failed starts of "
                  "independent origins (the network, FPFH + RANSAC, the chain) came to; "
-                 "turntable step: the step most "
-                 "pairs share, with or without ICP; chained odometry: the loop edge started from "
-                 "the chain")
+                 "turntable step: the step most pairs share, with or without ICP; "
+                 "chained odometry: the loop edge started from the chain")
 
 
 def network_steps_table(steps: Sequence[NetworkStep],

@@ -42,7 +42,7 @@ def grid_spacing(vertices: np.ndarray, mask: np.ndarray, stride: int = 1) -> flo
     vertex map, over the stride: the spacing of neighbouring pixels' points.
 
     vertices: (H, W, 3), mask: (H, W) bool. Depth jumps are rare enough not to move the
-    median. Returns scene units.
+    median. Returns scene units; NaN without two valid pixels that far apart.
     """
     steps = []
     for axis in (0, 1):
@@ -51,7 +51,8 @@ def grid_spacing(vertices: np.ndarray, mask: np.ndarray, stride: int = 1) -> flo
         b = vertices.take(range(stride, n), axis=axis)
         both = mask.take(range(n - stride), axis=axis) & mask.take(range(stride, n), axis=axis)
         steps.append(np.linalg.norm(a[both] - b[both], axis=-1) / stride)
-    return float(np.median(np.concatenate(steps)))
+    steps = np.concatenate(steps)
+    return float(np.median(steps)) if steps.size else float("nan")
 
 
 def sampling_spacing(vertices: np.ndarray, mask: np.ndarray) -> float:
@@ -60,15 +61,7 @@ def sampling_spacing(vertices: np.ndarray, mask: np.ndarray) -> float:
     2 ms a view instead of 25. vertices: (H, W, 3), mask: (H, W) bool; scene units, NaN
     without two valid pixels that far apart."""
     step = SAMPLING_STRIDE // 2
-    sub_vertices, sub_mask = vertices[::step, ::step], mask[::step, ::step]
-    if not _has_pair(sub_mask):
-        return float("nan")
-    return grid_spacing(sub_vertices, sub_mask, stride=2) / step
-
-
-def _has_pair(mask: np.ndarray, stride: int = 2) -> bool:
-    """Whether two valid pixels of (H, W) `mask` lie `stride` apart along a row or column."""
-    return bool((mask[stride:] & mask[:-stride]).any() or (mask[:, stride:] & mask[:, :-stride]).any())
+    return grid_spacing(vertices[::step, ::step], mask[::step, ::step], stride=2) / step
 
 
 def to_open3d(points: np.ndarray, normals: np.ndarray) -> o3d.geometry.PointCloud:

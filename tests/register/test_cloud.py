@@ -1,5 +1,7 @@
 """ScanCloud: a view's points for registration, sizes relative to the object."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -47,8 +49,6 @@ class TestScanCloud:
         assert cloud.at(cloud.spacing / 2) is cloud.full
 
     def test_range_noise_widens_the_spacing_but_not_the_sampling(self, view):
-        import dataclasses
-
         clean = ScanCloud.from_view(view)
         rng = np.random.default_rng(0)
         noise = rng.normal(0.0, 2.5 * clean.spacing, view.depth.shape).astype(np.float32)
@@ -65,8 +65,6 @@ class TestScanCloud:
         assert noisy.at(0.9 * wide) is noisy.full
 
     def test_a_view_too_small_for_the_sampling_stride_falls_back_to_its_spacing(self, view):
-        import dataclasses
-
         mask = np.zeros_like(view.mask)
         mask[40:44, 40:44] = view.mask[40:44, 40:44]
         tiny = dataclasses.replace(view, depth=np.where(mask, view.depth, 0.0))
