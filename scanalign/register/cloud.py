@@ -35,6 +35,10 @@ views measure the same at 1 and 8 within 2 %)."""
 DENOISING_VOXEL = 1.5
 """A voxel at least this many sampling spacings wide merges points (and averages their
 noise) even where noise has widened the measured spacing beyond it."""
+MAX_SOURCE_POINTS = 20_000
+"""ICP moves a cloud of at most about this many points (`ScanCloud.source_at`): beyond
+it each point costs a nearest-neighbour search per iteration and adds no constraint the
+others lack (a view at 160x128 never has this many)."""
 
 
 def grid_spacing(vertices: np.ndarray, mask: np.ndarray, stride: int = 1) -> float:
@@ -83,8 +87,8 @@ class ScanCloud:
     sample, sample_normals: (M, 3) float64 at most SAMPLE_POINTS of the points, evenly
     strided, and their normals, for the verdict's visibility check, with depth: (H, W)
     the view's range map (0 = no data) and K: (3, 3) its intrinsics.
-    Downsampled levels, FPFH features and dilated masks are computed on first use and
-    cached.
+    Downsampled levels, ICP sources, FPFH features and dilated masks are computed on
+    first use and cached.
     """
 
     full: o3d.geometry.PointCloud
@@ -96,6 +100,7 @@ class ScanCloud:
     depth: np.ndarray
     K: np.ndarray
     _levels: dict[float, o3d.geometry.PointCloud] = field(default_factory=dict, repr=False)
+    _sources: dict[float, o3d.geometry.PointCloud] = field(default_factory=dict, repr=False)
     _features: dict[float, tuple] = field(default_factory=dict, repr=False)
     _silhouettes: dict[int, np.ndarray] = field(default_factory=dict, repr=False)
 
@@ -133,6 +138,27 @@ class ScanCloud:
             level.normalize_normals()
             self._levels[voxel] = level
         return self._levels[voxel]
+
+    def source_at(self, voxel: float) -> o3d.geometry.PointCloud:
+        """The cloud ICP moves at a level of `voxel` (scene units): `at(voxel)`, or where
+        that holds more than MAX_SOURCE_POINTS points, the full cloud averaged over voxels
+        wide enough for about that many (a surface's count falls with the square of the
+        voxel, which a level that keeps every point has at the sampling spacing). The
+        target keeps `at(voxel)`, so the surface fitted to is as fine as before.
+        On a sensor's 640x480 views that gives 20 000 to 27 000 points, the noise filling
+        more voxels than the area would. Averaging, not skipping, points: on those
+        sequences (60 000 points a view at the finest level) the median view error was
+        0.185 degrees against 0.195 with every point, and 0.224 keeping every third."""
+        level = self.at(voxel)
+        count = len(level.points)
+        if count <= MAX_SOURCE_POINTS:
+            return level
+        if voxel not in self._sources:
+            wider = max(voxel, self.sampling) * np.sqrt(count / MAX_SOURCE_POINTS)
+            source = self.full.voxel_down_sample(wider)
+            source.normalize_normals()
+            self._sources[voxel] = source
+        return self._sources[voxel]
 
     def features(self, voxel: float, radius: float, max_nn: int):
         """(cloud, FPFH feature) at `voxel`, with features over `radius` (scene units)."""

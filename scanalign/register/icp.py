@@ -43,7 +43,7 @@ class IcpResult:
 def _information(source: ScanCloud, target: ScanCloud, voxel: float, distance: float,
                  T: np.ndarray) -> Callable[[], np.ndarray]:
     return lambda: np.asarray(_reg.get_information_matrix_from_point_clouds(
-        source.at(voxel), target.at(voxel), distance, T))
+        source.source_at(voxel), target.at(voxel), distance, T))
 
 
 def level_distance(distance: float, size: float, spacing: float, spacing_factor: float) -> float:
@@ -65,7 +65,7 @@ def evaluate_pose(source: ScanCloud, target: ScanCloud, T: np.ndarray,
     """The fit of T_1_from_0 as it is (no iteration), measured as at ICP's last level."""
     voxel, distance = _level(options.stages[-1], source, target, options)
     T = np.asarray(T, dtype=np.float64)
-    result = _reg.evaluate_registration(source.at(voxel), target.at(voxel), distance, T)
+    result = _reg.evaluate_registration(source.source_at(voxel), target.at(voxel), distance, T)
     return IcpResult(T.copy(), result.fitness, result.inlier_rmse, distance,
                      _information(source, target, voxel, distance, T.copy()))
 
@@ -85,7 +85,7 @@ def refine_icp(source: ScanCloud, target: ScanCloud, T_init: np.ndarray,
     levels = _distinct_levels(source, target, options)
     for level, (voxel, distance, iterations) in enumerate(levels):
         criteria = _reg.ICPConvergenceCriteria(1e-6, 1e-6, iterations)
-        result = _reg.registration_icp(source.at(voxel), target.at(voxel), distance, T,
+        result = _reg.registration_icp(source.source_at(voxel), target.at(voxel), distance, T,
                                        estimation, criteria)
         T = np.array(result.transformation)
         last = level == len(levels) - 1

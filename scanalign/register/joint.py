@@ -65,6 +65,7 @@ def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[i
     spacing = max(clouds[k].spacing for k in ids)
     distance = level_distance(options.distance, size, spacing, options.spacing_factor)
     downsampled = {k: clouds[k].at(options.voxel * size) for k in ids}
+    sources = {k: clouds[k].source_at(options.voxel * size) for k in ids}
     centres = {k: _centre(downsampled[k]) for k in ids}
     given = {k: np.asarray(T_world_from_view[k], np.float64) for k in ids}
     poses, held = dict(given), set()
@@ -74,7 +75,7 @@ def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[i
             if k == root or k in held:
                 continue
             neighbours = _neighbours(k, poses, options.neighbour_angle_deg)
-            refined = _refine_view(downsampled, k, neighbours, poses, distance, options)
+            refined = _refine_view(sources[k], downsampled, neighbours, poses[k], poses, distance, options)
             turn, shift = _motion(given[k], refined, centres[k], size)
             if turn > options.max_correction_deg or shift > options.max_correction_shift:
                 # A polish that moves this far has slid to another fit: the view keeps
@@ -112,18 +113,19 @@ def _neighbours(k: int, T_world_from_view: Mapping[int, np.ndarray], max_angle_d
     return [j for j, T in T_world_from_view.items() if j != k and T[:3, 2] @ axis >= cos_limit]
 
 
-def _refine_view(downsampled: Mapping[int, o3d.geometry.PointCloud], k: int, neighbours: list[int],
-                 T_world_from_view: Mapping[int, np.ndarray], distance: float,
-                 options: JointOptions) -> np.ndarray:
-    """View k's T_world_from_view (4, 4) after ICP against its neighbours (world frame);
-    its current pose when it or they have too few points to fix one."""
+def _refine_view(source: o3d.geometry.PointCloud, downsampled: Mapping[int, o3d.geometry.PointCloud],
+                 neighbours: list[int], T_start: np.ndarray, T_world_from_view: Mapping[int, np.ndarray],
+                 distance: float, options: JointOptions) -> np.ndarray:
+    """The view's T_world_from_view (4, 4) after ICP of its `source` cloud (view frame)
+    from T_start against its neighbours' clouds (world frame); T_start when it or they
+    have too few points to fix one."""
     others = o3d.geometry.PointCloud()
     for j in neighbours:
         others += o3d.geometry.PointCloud(downsampled[j]).transform(T_world_from_view[j])
-    if len(others.points) < MIN_POINTS or len(downsampled[k].points) < MIN_POINTS:
-        return T_world_from_view[k]
+    if len(others.points) < MIN_POINTS or len(source.points) < MIN_POINTS:
+        return T_start
     criteria = _reg.ICPConvergenceCriteria(1e-7, 1e-7, options.iterations)
-    result = _reg.registration_icp(downsampled[k], others, distance, T_world_from_view[k],
+    result = _reg.registration_icp(source, others, distance, T_start,
                                    _reg.TransformationEstimationPointToPlane(), criteria)
     return np.array(result.transformation)
 

@@ -3,8 +3,10 @@
 import dataclasses
 
 import numpy as np
+import open3d as o3d
 import pytest
 
+import scanalign.register.cloud as cloud_module
 from scanalign.register.cloud import DENOISING_VOXEL, ScanCloud, object_size
 from tests.register.scenes import cached_turntable
 
@@ -70,3 +72,35 @@ class TestScanCloud:
         tiny = dataclasses.replace(view, depth=np.where(mask, view.depth, 0.0))
         cloud = ScanCloud.from_view(tiny, 1.0)
         assert np.isfinite(cloud.sampling) and cloud.sampling == cloud.spacing
+
+
+def _noisy(view, clean: ScanCloud, std_spacings: float):
+    """The view with Gaussian range noise of `std_spacings` point spacings (seeded)."""
+    noise = np.random.default_rng(0).normal(0.0, std_spacings * clean.spacing, view.depth.shape)
+    return dataclasses.replace(view, depth=np.where(view.mask, view.depth + noise, 0.0).astype(np.float32))
+
+
+class TestIcpSource:
+    def test_a_level_within_the_cap_is_moved_as_it_is(self, view):
+        cloud = ScanCloud.from_view(view)
+        assert len(cloud.full.points) <= cloud_module.MAX_SOURCE_POINTS
+        for voxel in (cloud.spacing / 2, 0.01 * cloud.size):
+            assert cloud.source_at(voxel) is cloud.at(voxel)
+
+    def test_a_level_over_the_cap_is_averaged_down_towards_the_cap(self, view, monkeypatch):
+        clean = ScanCloud.from_view(view)
+        noisy = ScanCloud.from_view(_noisy(view, clean, 1.0), clean.size)
+        cap = len(noisy.full.points) // 4
+        monkeypatch.setattr(cloud_module, "MAX_SOURCE_POINTS", cap)
+        voxel = noisy.spacing / 2  # keeps every point: the target is the full cloud
+        source = noisy.source_at(voxel)
+        assert noisy.at(voxel) is noisy.full
+        # Noise a spacing deep fills more voxels than the surface's area would: about
+        # twice the cap here, within a third of it on a sensor's 640x480 views.
+        assert 0.5 * cap < len(source.points) < 0.6 * len(noisy.full.points)
+        assert noisy.source_at(voxel) is source
+        np.testing.assert_allclose(np.linalg.norm(np.asarray(source.normals), axis=1), 1.0, atol=1e-6)
+        # Averaged, not picked: most of its points are means of several, none of the view's.
+        tree = o3d.geometry.KDTreeFlann(noisy.full)
+        picked = [tree.search_knn_vector_3d(p, 1)[2][0] < 1e-12 for p in np.asarray(source.points)]
+        assert np.mean(picked) < 0.5

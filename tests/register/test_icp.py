@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+import scanalign.register.cloud as cloud_module
 from scanalign.register.cloud import ScanCloud
 from scanalign.register.icp import _distinct_levels, evaluate_pose, refine_icp
 from scanalign.register.options import IcpOptions
@@ -41,6 +42,24 @@ class TestRefineIcp:
         assert np.linalg.eigvalsh(info).min() > 0
         # Open3D's information holds the number of correspondences at (5, 5).
         assert info[5, 5] == pytest.approx(result.fitness * len(source.full.points), rel=0.2)
+
+    def test_a_dense_source_is_moved_averaged_down(self, pair, monkeypatch):
+        view0, view1, _, _ = pair
+        # Fresh clouds: the module's pair keeps its cached levels uncapped.
+        source = ScanCloud.from_view(view0)
+        target = ScanCloud.from_view(view1, source.size)
+        cap = len(source.full.points) // 3
+        monkeypatch.setattr(cloud_module, "MAX_SOURCE_POINTS", cap)
+        T_gt = gt_T_1_from_0(view0, view1)
+        result = refine_icp(source, target, perturbed(T_gt, view0, 5.0, shift=0.02 * source.size),
+                            IcpOptions())
+        angle, shift = pose_errors(result.T_1_from_0, T_gt)
+        assert angle < 0.3 and shift < 0.003 * source.size
+        # The fit is counted on the averaged source, well under the view's points.
+        final_voxel = _distinct_levels(source, target, IcpOptions())[-1][0]
+        moved = len(source.source_at(final_voxel).points)
+        assert moved < 0.6 * len(source.full.points)
+        assert result.information[5, 5] == pytest.approx(result.fitness * moved, rel=0.2)
 
     def test_distance_never_below_the_point_spacing(self, pair):
         _, _, source, target = pair
