@@ -51,8 +51,9 @@ class JointResult:
 def refine_jointly(clouds: Mapping[int, ScanCloud], T_world_from_view: Mapping[int, np.ndarray],
                    root: int, options: JointOptions | None = None) -> JointResult:
     """Refine every view's T_world_from_view (4, 4) but the root's by point-to-plane ICP
-    of its cloud against the union of its neighbours' clouds in the world frame (the
-    views whose optical axes lie within options.neighbour_angle_deg of its own).
+    of its cloud (`ScanCloud.source_at`: a dense one averaged down) against the union of
+    its neighbours' clouds in the world frame (the views whose optical axes lie within
+    options.neighbour_angle_deg of its own).
 
     clouds: view id -> its ScanCloud (camera frame), for at least the views posed.
     Raises ValueError for a root without a pose, a posed view without a cloud, or a
