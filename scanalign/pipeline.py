@@ -47,8 +47,10 @@ from scanalign.register import (
     PoseHypothesis,
     RegisterOptions,
     ScanCloud,
+    deterministic_open3d,
     finish_pair,
     identity_hypothesis,
+    map_in_threads,
     reconsider,
     refine_jointly,
     register_first_line,
@@ -196,39 +198,42 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     options = options or AlignOptions()
     progress = progress or _no_progress
     clock = _Clock()
-    clouds = _prepare(views, options, progress)
-    t_prepare = clock.lap()
-    first = _odometry(views, clouds, options, pose_estimator, progress)
-    t_pairwise = clock.lap()
-    first, tried = _turntable_first(clouds, first, options, progress)
-    t_turntable = clock.lap()
-    pairs = _finish(clouds, first, options, progress)
-    del first  # its unfinished hypotheses hold the network's estimates (full-resolution flow)
-    t_pairwise += clock.lap()
-    pairs, step, rechecked = _turntable(clouds, pairs, options, progress, tried)
-    t_turntable += clock.lap()
-    loop = _wants_loop(pairs, step, len(views), options)
-    closures, tried_loop = _closures(views, clouds, pairs, loop, options, pose_estimator,
-                                     progress, step)
-    pairs += closures
-    pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
-                                                  options, progress, tried_loop)
-    rechecked += tuple(key for key in rechecked_loop if key not in rechecked)
-    t_loop = clock.lap()
-    graph = _optimise(views, pairs, clouds[0].size, options, progress)
-    reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
-                    for key, result in pairs)
-    warnings = (_check_aligned(len(views), reports, graph, options)
-                + _order_warnings(reports, step, options.turntable))
-    if options.loop and len(views) < 3:
-        warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
-                     "the pair already registered",)
-    t_graph = clock.lap()
-    joint = _refine(clouds, graph, options, progress)
-    poses = joint.T_world_from_view if joint is not None else graph.T_world_from_view
-    _write_back(graph, poses)
-    warnings += _joint_warnings(joint)
-    t_joint = clock.lap()
+    # Registration on one Open3D thread, the pairs on threads of their own: the same
+    # result every run (register/threads.py).
+    with deterministic_open3d():
+        clouds = _prepare(views, options, progress)
+        t_prepare = clock.lap()
+        first = _odometry(views, clouds, options, pose_estimator, progress)
+        t_pairwise = clock.lap()
+        first, tried = _turntable_first(clouds, first, options, progress)
+        t_turntable = clock.lap()
+        pairs = _finish(clouds, first, options, progress)
+        del first  # its unfinished hypotheses hold the network's estimates (full-resolution flow)
+        t_pairwise += clock.lap()
+        pairs, step, rechecked = _turntable(clouds, pairs, options, progress, tried)
+        t_turntable += clock.lap()
+        loop = _wants_loop(pairs, step, len(views), options)
+        closures, tried_loop = _closures(views, clouds, pairs, loop, options, pose_estimator,
+                                         progress, step)
+        pairs += closures
+        pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
+                                                      options, progress, tried_loop)
+        rechecked += tuple(key for key in rechecked_loop if key not in rechecked)
+        t_loop = clock.lap()
+        graph = _optimise(views, pairs, clouds[0].size, options, progress)
+        reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
+                        for key, result in pairs)
+        warnings = (_check_aligned(len(views), reports, graph, options)
+                    + _order_warnings(reports, step, options.turntable))
+        if options.loop and len(views) < 3:
+            warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
+                         "the pair already registered",)
+        t_graph = clock.lap()
+        joint = _refine(clouds, graph, options, progress)
+        poses = joint.T_world_from_view if joint is not None else graph.T_world_from_view
+        _write_back(graph, poses)
+        warnings += _joint_warnings(joint)
+        t_joint = clock.lap()
     cloud, mesh = _fuse(views, poses, options, progress)
     warnings += _coarse_voxel_warnings(cloud, clouds[0].size)
     times = StageTimes(t_prepare, t_pairwise, t_turntable, t_loop, t_graph, t_joint, clock.lap())
@@ -326,9 +331,12 @@ def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list
         prepare([(views[k], views[k + 1]) for k in range(total)],
                 lambda done, count: progress("network", done, count, f"{done}/{count} pairs"))
     progress("pairwise", 0, total, "")
-    for k in range(total):
+
+    def first_line(k: int) -> FirstLine:
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
-        first = register_first_line(clouds[k], clouds[k + 1], hypotheses, options.register)
+        return register_first_line(clouds[k], clouds[k + 1], hypotheses, options.register)
+
+    for k, first in enumerate(map_in_threads(first_line, range(total))):
         pairs.append(((k, k + 1, "odometry"), first))
         status = (_status(k, k + 1, first.result, "more starts") if first.result
                   else f"{k}->{k + 1} no start pose yet")
@@ -358,9 +366,13 @@ def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, pro
     pairs = list(pairs)
     if redo:
         progress("turntable", 0, len(redo), "")
-    for done, i in enumerate(redo):
-        (s, t, kind), first = pairs[i]
-        first = _from_step_first(first, clouds[s], clouds[t], step, options)
+
+    def from_step(i: int) -> FirstLine:
+        (s, t, _), first = pairs[i]
+        return _from_step_first(first, clouds[s], clouds[t], step, options)
+
+    for done, (i, first) in enumerate(zip(redo, map_in_threads(from_step, redo), strict=True)):
+        (s, t, kind), _ = pairs[i]
         pairs[i] = ((s, t, kind), first)
         tried[i] = step.T
         progress("turntable", done + 1, len(redo), _status(s, t, first.result, "the fallback"))
@@ -381,8 +393,12 @@ def _finish(clouds, pairs: list[_FirstPair], options: AlignOptions, progress) ->
     if left:
         progress("fallback", 0, left, "")
     done, finished = [], 0
-    for (s, t, kind), first in pairs:
-        result = finish_pair(first, clouds[s], clouds[t], options.register)
+
+    def finish(pair: _FirstPair) -> PairResult:
+        (s, t, _), first = pair
+        return finish_pair(first, clouds[s], clouds[t], options.register)
+
+    for ((s, t, kind), first), result in zip(pairs, map_in_threads(finish, pairs), strict=True):
         done.append(((s, t, kind), result))
         if not first.ok:
             finished += 1
@@ -500,10 +516,14 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
     pairs = list(pairs)
     if redo:
         progress("turntable", 0, len(redo), "")
-    for done, i in enumerate(redo):
-        (s, t, kind), result = pairs[i]
+
+    def with_step(i: int) -> PairResult:
+        (s, t, _), result = pairs[i]
         again = tried is not None and i in tried and np.array_equal(tried[i], step.T)
-        result = _with_step(result, clouds[s], clouds[t], step, options, again)
+        return _with_step(result, clouds[s], clouds[t], step, options, again)
+
+    for done, (i, result) in enumerate(zip(redo, map_in_threads(with_step, redo), strict=True)):
+        (s, t, kind), _ = pairs[i]
         pairs[i] = ((s, t, kind), result)
         progress("turntable", done + 1, len(redo), _status(s, t, result))
     return pairs, step, tuple(pairs[i][0][:2] for i in sorted({*redo, *(tried or {})}))

@@ -315,6 +315,22 @@ class TestAlignSequence:
         assert held.joint.held == (1, 2, 3) and held.joint.largest_turn_deg == 0.0
         assert any("joint refinement would have moved them" in w for w in held.warnings)
 
+    def test_the_same_result_every_run(self):
+        # Starts 100 degrees off that ICP slides far from, FPFH + RANSAC, the pose graph
+        # and the joint refinement: on Open3D's own threads every run ended a little
+        # differently (register/threads.py).
+        views = cached_turntable(4, 90)
+        runs = [align_sequence(views, pose_estimator=wrong_estimator) for _ in range(3)]
+        first = runs[0]
+        for run in runs[1:]:
+            assert run.T_world_from_view.keys() == first.T_world_from_view.keys()
+            for k, T in first.T_world_from_view.items():
+                assert run.T_world_from_view[k].tobytes() == T.tobytes()
+            assert [(p.method, p.fitness, p.inlier_rmse, p.T_target_from_source.tobytes())
+                    for p in run.pairs] == [(p.method, p.fitness, p.inlier_rmse,
+                                             p.T_target_from_source.tobytes()) for p in first.pairs]
+            np.testing.assert_array_equal(run.cloud.points, first.cloud.points)
+
     def test_loop_can_be_refused(self, turntable8):
         result = align_sequence(turntable8[:4], AlignOptions(loop=False))
         assert not result.loop_closed

@@ -36,6 +36,7 @@ from scanalign.io.dataset import SPLITS, list_scenes, scene_info
 from scanalign.io.pairs import read_pair
 from scanalign.io.views import read_view_meta
 from scanalign.preprocess import unit_cube_normalisation
+from scanalign.register import deterministic_open3d
 from scanalign.register.network import NetworkPoseEstimator
 from scanalign.scan import PairScene
 
@@ -131,9 +132,10 @@ def evaluate_scenes(scenes: Sequence[Path], methods: Sequence[str] | None = None
     chosen, estimator, weights_path, warnings = select_methods(methods, weights)
     report = progress or (lambda *args: None)
     records = []
-    for i, folder in enumerate(scenes):
-        records.append(evaluate_pair(read_pair(folder), chosen, estimator, seed, folder))
-        report("pairs", i + 1, len(scenes), folder.name)
+    with deterministic_open3d():  # the same figures every run (register/threads.py)
+        for i, folder in enumerate(scenes):
+            records.append(evaluate_pair(read_pair(folder), chosen, estimator, seed, folder))
+            report("pairs", i + 1, len(scenes), folder.name)
     names = tuple(m.name for m in chosen)
     sources = tuple(dict.fromkeys(str(s.parent.parent if s.parent.name in SPLITS else s)
                                   for s in scenes))

@@ -28,14 +28,15 @@ from scanalign.register.pair import (
     register_first_line,
     register_pair,
 )
+from scanalign.register.threads import PAIR_WORKERS, deterministic_open3d, map_in_threads
 from scanalign.register.verdict import Verdict, judge, visibility_violation
 
 __all__ = [
-    "AGREED_METHOD", "GLOBAL_METHOD", "Candidate", "FirstLine", "GlobalOptions", "IcpOptions",
+    "AGREED_METHOD", "GLOBAL_METHOD", "PAIR_WORKERS", "Candidate", "FirstLine", "GlobalOptions", "IcpOptions",
     "IcpResult", "IcpStage",
     "JointOptions", "JointResult", "PairResult", "PoseHypothesis", "RegisterOptions", "ScanCloud",
-    "Verdict", "VerdictOptions", "agreed_hypothesis", "finish_pair", "fpfh_ransac",
-    "identity_hypothesis", "judge",
+    "Verdict", "VerdictOptions", "agreed_hypothesis", "deterministic_open3d", "finish_pair", "fpfh_ransac",
+    "identity_hypothesis", "judge", "map_in_threads",
     "object_size", "sequence_size", "reconsider", "refine_icp", "refine_jointly",
     "register_first_line", "register_pair", "visibility_violation",
 ]
