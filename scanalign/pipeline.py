@@ -40,6 +40,7 @@ from scanalign.io.pointcloud import rounded, write_mesh, write_point_cloud, writ
 from scanalign.isolate import Isolation
 from scanalign.preview import preview_image
 from scanalign.register import (
+    PAIR_WORKERS,
     FirstLine,
     JointOptions,
     JointResult,
@@ -86,7 +87,8 @@ class AlignOptions:
     mesh: also build a Poisson mesh with these options; turntable: detect a step common
     to most pairs and register the pairs that disagree with it again from it (None: off);
     joint: after the pose graph, refine each aligned view against all its neighbours at
-    once (None: off).
+    once (None: off); pair_workers: pairs registered at a time, on threads (the result
+    does not depend on it: register/threads.py).
     """
 
     register: RegisterOptions = field(default_factory=RegisterOptions)
@@ -100,6 +102,7 @@ class AlignOptions:
     strict: bool = False
     min_valid_pixels: int = 500
     gt_world: bool = True
+    pair_workers: int = PAIR_WORKERS
 
 
 @dataclass(frozen=True)
@@ -191,7 +194,9 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     pose_estimator(view_k, view_k1) gives pose hypotheses T_k1_from_k (e.g. the
     network's, register.network.NetworkHypotheses, whose `prepare` batches the odometry
     pairs); without it ICP starts from the identity, and an estimator returning no
-    hypothesis makes every pair use FPFH + RANSAC (the classical pipeline).
+    hypothesis makes every pair use FPFH + RANSAC (the classical pipeline). It is called
+    from options.pair_workers threads at once, in no fixed order: it must be safe to
+    call so and give the same hypotheses for the same views whatever came before.
     Raises InputError for unusable input (before any heavy work) and RegistrationError
     when nothing aligns, or with `strict` when not every view does.
     """
@@ -336,7 +341,7 @@ def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
         return register_first_line(clouds[k], clouds[k + 1], hypotheses, options.register)
 
-    for k, first in enumerate(map_in_threads(first_line, range(total))):
+    for k, first in enumerate(map_in_threads(first_line, range(total), options.pair_workers)):
         pairs.append(((k, k + 1, "odometry"), first))
         status = (_status(k, k + 1, first.result, "more starts") if first.result
                   else f"{k}->{k + 1} no start pose yet")
@@ -371,7 +376,8 @@ def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, pro
         (s, t, _), first = pairs[i]
         return _from_step_first(first, clouds[s], clouds[t], step, options)
 
-    for done, (i, first) in enumerate(zip(redo, map_in_threads(from_step, redo), strict=True)):
+    firsts = map_in_threads(from_step, redo, options.pair_workers)
+    for done, (i, first) in enumerate(zip(redo, firsts, strict=True)):
         (s, t, kind), _ = pairs[i]
         pairs[i] = ((s, t, kind), first)
         tried[i] = step.T
@@ -398,7 +404,8 @@ def _finish(clouds, pairs: list[_FirstPair], options: AlignOptions, progress) ->
         (s, t, _), first = pair
         return finish_pair(first, clouds[s], clouds[t], options.register)
 
-    for ((s, t, kind), first), result in zip(pairs, map_in_threads(finish, pairs), strict=True):
+    results = map_in_threads(finish, pairs, options.pair_workers)
+    for ((s, t, kind), first), result in zip(pairs, results, strict=True):
         done.append(((s, t, kind), result))
         if not first.ok:
             finished += 1
@@ -522,7 +529,8 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
         again = tried is not None and i in tried and np.array_equal(tried[i], step.T)
         return _with_step(result, clouds[s], clouds[t], step, options, again)
 
-    for done, (i, result) in enumerate(zip(redo, map_in_threads(with_step, redo), strict=True)):
+    results = map_in_threads(with_step, redo, options.pair_workers)
+    for done, (i, result) in enumerate(zip(redo, results, strict=True)):
         (s, t, kind), _ = pairs[i]
         pairs[i] = ((s, t, kind), result)
         progress("turntable", done + 1, len(redo), _status(s, t, result))

@@ -320,7 +320,8 @@ class TestAlignSequence:
         # and the joint refinement: on Open3D's own threads every run ended a little
         # differently (register/threads.py).
         views = cached_turntable(4, 90)
-        runs = [align_sequence(views, pose_estimator=wrong_estimator) for _ in range(3)]
+        runs = [align_sequence(views, AlignOptions(pair_workers=workers), wrong_estimator)
+                for workers in (2, 2, 1, 3)]  # nor does the number of pair threads matter
         first = runs[0]
         for run in runs[1:]:
             assert run.T_world_from_view.keys() == first.T_world_from_view.keys()

@@ -85,7 +85,7 @@ def align_command(
         check_views,
         write_outputs,
     )
-    from scanalign.register import JointOptions
+    from scanalign.register import PAIR_WORKERS, JointOptions
     from scanalign.turntable import TurntableOptions
 
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
@@ -107,7 +107,8 @@ def align_command(
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
                            skip_edges=skip_edges, strict=strict,
                            turntable=TurntableOptions() if turntable else None,
-                           joint=JointOptions() if joint else None)
+                           joint=JointOptions() if joint else None,
+                           pair_workers=threads or PAIR_WORKERS)
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     provenance = Provenance.of(scans, depth_files, pose.value, weights_used, options,

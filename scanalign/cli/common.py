@@ -135,8 +135,9 @@ TURNTABLE_HELP = ("Detect a step common to most pairs (a turntable) and register
                   "disagree with it again from it.")
 JOINT_HELP = ("After the pose graph, refine each view by ICP against all its neighbours at once "
               "(the views within 100 degrees of its view direction).")
-THREADS_HELP = ("Threads of the network (0: one per core). On a machine where other work "
-                "holds cores, fewer are faster: a waiting thread stalls the others.")
+THREADS_HELP = ("Threads of the network, and for align the pairs registered at a time (0: one "
+                "per core). On a machine where other work holds cores, fewer are faster: a "
+                "waiting thread stalls the others. The result is the same.")
 
 DEPTH_RANGE_HELP = ("Keep only what lies NEAR to FAR from the camera (camera z; metres for RGB-D "
                     "recordings, else the depth's units; either may be left out, as in :0.9): "

@@ -10,11 +10,13 @@ start differed between two runs of the same code). On one thread Open3D gives th
 result every run. Open3D releases the GIL while it works, so the pairs, independent of
 one another, run on PAIR_WORKERS Python threads instead, which costs about what
 Open3D's own threads saved (one ICP call: 150 ms on one thread, 100 ms on Open3D's two,
-94 ms a call with two calls at a time).
+94 ms a call with two calls at a time on 2 cores). The joint refinement, which visits
+the views in turn, and the loop edge run on one thread.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -22,8 +24,9 @@ from typing import TypeVar
 
 import open3d as o3d
 
-PAIR_WORKERS = 2
-"""Pairs registered at a time: the machine this was measured on has 2 cores."""
+PAIR_WORKERS = os.cpu_count() or 1
+"""Pairs registered at a time by default: one per core, as Open3D's own threads were.
+The result does not depend on it."""
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -31,7 +34,9 @@ Result = TypeVar("Result")
 
 @contextmanager
 def deterministic_open3d() -> Iterator[None]:
-    """Open3D on one thread inside the block (the count it had is restored after)."""
+    """Open3D on one thread inside the block; after it, a limit of the count it had
+    (Open3D's limit is process-wide: two blocks on different threads would undo each
+    other's, so registration runs one sequence at a time)."""
     before = o3d.utility.get_max_threads()
     o3d.utility.set_max_threads(1)
     try:
@@ -44,10 +49,15 @@ def map_in_threads(function: Callable[[Item], Result], items: Iterable[Item],
                    workers: int = PAIR_WORKERS) -> Iterator[Result]:
     """function(item) for every item, `workers` at a time on threads, yielded in the
     items' order (so progress can be reported as the results come); an exception in
-    one is raised when its turn comes. Each call must leave the others' inputs alone."""
-    items: Sequence[Item] = list(items)
-    if workers < 2 or len(items) < 2:
-        yield from map(function, items)
+    one is raised when its turn comes. The calls may share inputs only to read them,
+    or to fill caches that every call fills with the same value (ScanCloud's levels).
+    Items not started yet are cancelled when the caller stops early."""
+    todo: Sequence[Item] = list(items)
+    if workers < 2 or len(todo) < 2:
+        yield from map(function, todo)
         return
-    with ThreadPoolExecutor(min(workers, len(items))) as pool:
-        yield from pool.map(function, items)
+    pool = ThreadPoolExecutor(min(workers, len(todo)))
+    try:
+        yield from pool.map(function, todo)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

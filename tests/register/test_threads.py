@@ -74,3 +74,15 @@ class TestMapInThreads:
         assert [next(results), next(results)] == [0, 1]
         with pytest.raises(ValueError, match="two"):
             next(results)
+
+    def test_stopping_early_cancels_the_items_not_started(self):
+        started = []
+
+        def work(x):
+            started.append(x)
+            time.sleep(0.05)
+            return x
+        results = map_in_threads(work, range(20), workers=2)
+        assert next(results) == 0
+        results.close()
+        assert len(started) < 20
