@@ -12,6 +12,7 @@ through a callback `progress(stage, done, total, status)`.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -87,8 +88,11 @@ class AlignOptions:
     mesh: also build a Poisson mesh with these options; turntable: detect a step common
     to most pairs and register the pairs that disagree with it again from it (None: off);
     joint: after the pose graph, refine each aligned view against all its neighbours at
-    once (None: off); pair_workers: pairs registered at a time, on threads (the result
-    does not depend on it: register/threads.py).
+    once (None: off); deterministic: register on one Open3D thread, the pairs
+    pair_workers at a time on threads of their own, for the same result every run
+    (register/threads.py); False: on Open3D's threads, one pair at a time, faster on
+    large or noisy scans, but the last bits (and where ICP slides from a wrong start,
+    the result) can differ between runs.
     """
 
     register: RegisterOptions = field(default_factory=RegisterOptions)
@@ -103,6 +107,12 @@ class AlignOptions:
     min_valid_pixels: int = 500
     gt_world: bool = True
     pair_workers: int = PAIR_WORKERS
+    deterministic: bool = True
+
+    @property
+    def workers(self) -> int:
+        """Pairs registered at a time: one on Open3D's own threads."""
+        return self.pair_workers if self.deterministic else 1
 
 
 @dataclass(frozen=True)
@@ -195,7 +205,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     network's, register.network.NetworkHypotheses, whose `prepare` batches the odometry
     pairs); without it ICP starts from the identity, and an estimator returning no
     hypothesis makes every pair use FPFH + RANSAC (the classical pipeline). It is called
-    from options.pair_workers threads at once, in no fixed order: it must be safe to
+    from options.workers threads at once, in no fixed order: it must be safe to
     call so and give the same hypotheses for the same views whatever came before.
     Raises InputError for unusable input (before any heavy work) and RegistrationError
     when nothing aligns, or with `strict` when not every view does.
@@ -205,7 +215,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
     clock = _Clock()
     # Registration on one Open3D thread, the pairs on threads of their own: the same
     # result every run (register/threads.py).
-    with deterministic_open3d():
+    with deterministic_open3d() if options.deterministic else contextlib.nullcontext():
         clouds = _prepare(views, options, progress)
         t_prepare = clock.lap()
         first = _odometry(views, clouds, options, pose_estimator, progress)
@@ -341,7 +351,7 @@ def _odometry(views, clouds, options: AlignOptions, estimator, progress) -> list
         hypotheses = _hypotheses(views[k], views[k + 1], estimator)
         return register_first_line(clouds[k], clouds[k + 1], hypotheses, options.register)
 
-    for k, first in enumerate(map_in_threads(first_line, range(total), options.pair_workers)):
+    for k, first in enumerate(map_in_threads(first_line, range(total), options.workers)):
         pairs.append(((k, k + 1, "odometry"), first))
         status = (_status(k, k + 1, first.result, "more starts") if first.result
                   else f"{k}->{k + 1} no start pose yet")
@@ -376,7 +386,7 @@ def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, pro
         (s, t, _), first = pairs[i]
         return _from_step_first(first, clouds[s], clouds[t], step, options)
 
-    firsts = map_in_threads(from_step, redo, options.pair_workers)
+    firsts = map_in_threads(from_step, redo, options.workers)
     for done, (i, first) in enumerate(zip(redo, firsts, strict=True)):
         (s, t, kind), _ = pairs[i]
         pairs[i] = ((s, t, kind), first)
@@ -404,7 +414,7 @@ def _finish(clouds, pairs: list[_FirstPair], options: AlignOptions, progress) ->
         (s, t, _), first = pair
         return finish_pair(first, clouds[s], clouds[t], options.register)
 
-    results = map_in_threads(finish, pairs, options.pair_workers)
+    results = map_in_threads(finish, pairs, options.workers)
     for ((s, t, kind), first), result in zip(pairs, results, strict=True):
         done.append(((s, t, kind), result))
         if not first.ok:
@@ -529,7 +539,7 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
         again = tried is not None and i in tried and np.array_equal(tried[i], step.T)
         return _with_step(result, clouds[s], clouds[t], step, options, again)
 
-    results = map_in_threads(with_step, redo, options.pair_workers)
+    results = map_in_threads(with_step, redo, options.workers)
     for done, (i, result) in enumerate(zip(redo, results, strict=True)):
         (s, t, kind), _ = pairs[i]
         pairs[i] = ((s, t, kind), result)
@@ -762,7 +772,9 @@ class Provenance:
     input, each view's depth file (view k of a recording is its k-th frame), the network
     poses that started ICP (`align --pose`), the weights file and its sha256 (None for
     the classical pipeline), the weights of the refined pose's passes and their sha256
-    (None where no refined pose was asked for), and the options that change the result."""
+    (None where no refined pose was asked for), and the options that change the result
+    (deterministic: False where registration ran on Open3D's threads, whose result can
+    differ between runs)."""
 
     scanalign: str
     input: str
@@ -780,6 +792,7 @@ class Provenance:
     remove_plane: bool = False
     refine_weights: str | None = None
     refine_weights_sha256: str | None = None
+    deterministic: bool = True
 
     @classmethod
     def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
@@ -796,7 +809,8 @@ class Provenance:
                    pose, *named(weights), options.loop, options.skip_edges,
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
                    depth_scale, isolation.window if isolation else None,
-                   bool(isolation and isolation.remove_plane), *named(refine_weights))
+                   bool(isolation and isolation.remove_plane), *named(refine_weights),
+                   options.deterministic)
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:

@@ -332,6 +332,21 @@ class TestAlignSequence:
                                              p.T_target_from_source.tobytes()) for p in first.pairs]
             np.testing.assert_array_equal(run.cloud.points, first.cloud.points)
 
+    def test_registration_runs_on_one_open3d_thread_unless_asked_not_to(self):
+        views = cached_turntable(3, 45)
+
+        def open3d_threads_while_pairwise(deterministic: bool) -> set[int]:
+            seen = []
+            result = align_sequence(views, AlignOptions(deterministic=deterministic),
+                                    progress=lambda stage, *_: seen.append(
+                                        (stage, o3d.utility.get_max_threads())))
+            assert len(result.T_world_from_view) == 3
+            return {count for stage, count in seen if stage == "pairwise"}
+
+        assert open3d_threads_while_pairwise(True) == {1}
+        assert open3d_threads_while_pairwise(False) == {o3d.utility.get_max_threads()}
+        assert o3d.utility.get_max_threads() > 1  # left as it was (CI has 2 cores)
+
     def test_loop_can_be_refused(self, turntable8):
         result = align_sequence(turntable8[:4], AlignOptions(loop=False))
         assert not result.loop_closed

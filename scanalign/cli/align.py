@@ -14,6 +14,7 @@ import typer
 from scanalign.cli.common import (
     POSE_HYPOTHESES,
     DepthRangeOption,
+    DeterministicOption,
     JointOption,
     LoopOption,
     PoseChoice,
@@ -56,6 +57,7 @@ def align_command(
     skip_edges: SkipEdgesOption = False,
     turntable: TurntableOption = True,
     joint: JointOption = True,
+    deterministic: DeterministicOption = True,
     voxel: Annotated[float | None, typer.Option(help="Fusion voxel size in scene units "
                                                 "(default: from the data).")] = None,
     color_by: Annotated[ColorBy, typer.Option(help="Colour of the fused points.")] = ColorBy.intensity,
@@ -108,7 +110,7 @@ def align_command(
                            skip_edges=skip_edges, strict=strict,
                            turntable=TurntableOptions() if turntable else None,
                            joint=JointOptions() if joint else None,
-                           pair_workers=threads or PAIR_WORKERS)
+                           pair_workers=threads or PAIR_WORKERS, deterministic=deterministic)
     with make_progress() as progress:
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     provenance = Provenance.of(scans, depth_files, pose.value, weights_used, options,

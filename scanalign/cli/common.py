@@ -133,6 +133,11 @@ LOOP_HELP = ("Close the loop last -> first (default: when the views go round); -
 SKIP_EDGES_HELP = "Also register k -> k+2."
 TURNTABLE_HELP = ("Detect a step common to most pairs (a turntable) and register the pairs that "
                   "disagree with it again from it.")
+DETERMINISTIC_HELP = ("Register on one Open3D thread, the pairs on threads of their own: the same "
+                      "result every run. --no-deterministic uses Open3D's threads, faster on "
+                      "large or noisy scans (noisy 640x480 benchmark: 7.5 s against 11.2 s), but "
+                      "the last bits, and where ICP slides from a wrong start the result, can "
+                      "differ between runs.")
 JOINT_HELP = ("After the pose graph, refine each view by ICP against all its neighbours at once "
               "(the views within 100 degrees of its view direction).")
 THREADS_HELP = ("Threads of the network, and for align the pairs registered at a time (0: one "
@@ -152,6 +157,7 @@ LoopOption = Annotated[bool | None, typer.Option("--loop/--no-loop", help=LOOP_H
 SkipEdgesOption = Annotated[bool, typer.Option(help=SKIP_EDGES_HELP)]
 TurntableOption = Annotated[bool, typer.Option(help=TURNTABLE_HELP)]
 JointOption = Annotated[bool, typer.Option(help=JOINT_HELP)]
+DeterministicOption = Annotated[bool, typer.Option(help=DETERMINISTIC_HELP)]
 ThreadsOption = Annotated[int, typer.Option(help=THREADS_HELP)]
 DepthRangeOption = Annotated[str | None, typer.Option(metavar="NEAR:FAR", help=DEPTH_RANGE_HELP)]
 RemovePlaneOption = Annotated[bool, typer.Option(help=REMOVE_PLANE_HELP)]

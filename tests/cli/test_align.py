@@ -187,6 +187,16 @@ def test_bad_numbers(sequence, tmp_path, option, value):
     assert not (tmp_path / "c.ply").exists()
 
 
+def test_no_deterministic_is_recorded_and_deterministic_is_the_default(sequence, tmp_path):
+    for flag, expected in ((None, True), ("--no-deterministic", False)):
+        report = tmp_path / f"{expected}.json"
+        args = [sequence, "-o", tmp_path / f"{expected}.ply", "--pose", "none", "--poses", report]
+        result = _align(*args, *([flag] if flag else []))
+        assert result.exit_code == 0, result.output
+        assert "aligned 8/8 views" in result.output
+        assert json.loads(report.read_text())["provenance"]["deterministic"] is expected
+
+
 def test_threads_set_the_network_threads_and_a_negative_count_is_refused(sequence, tmp_path,
                                                                            tiny_weights):
     before = torch.get_num_threads()
