@@ -135,7 +135,7 @@ TURNTABLE_HELP = ("Detect a step common to most pairs (a turntable) and register
                   "disagree with it again from it.")
 DETERMINISTIC_HELP = ("Register on one Open3D thread, the pairs on threads of their own: the same "
                       "result every run. --no-deterministic uses Open3D's threads, faster on "
-                      "large or noisy scans (noisy 640x480 benchmark: 7.5 s against 11.2 s), but "
+                      "large or noisy scans (noisy 640x480, one run: 9.2 s against 11.5 s), but "
                       "the last bits, and where ICP slides from a wrong start the result, can "
                       "differ between runs.")
 JOINT_HELP = ("After the pose graph, refine each view by ICP against all its neighbours at once "
