@@ -271,10 +271,12 @@ def loop_is_closed(pairs: Iterable, aligned_views: Iterable[int]) -> bool:
                for p in pairs)
 
 
+# A pair's (source, target, kind).
+_Key = tuple[int, int, EdgeKind]
 # A registered pair: ((source, target, kind), result).
-_Pair = tuple[tuple[int, int, EdgeKind], PairResult]
+_Pair = tuple[_Key, PairResult]
 # A pair after its first-line hypotheses.
-_FirstPair = tuple[tuple[int, int, EdgeKind], FirstLine]
+_FirstPair = tuple[_Key, FirstLine]
 
 
 def _no_progress(stage: str, done: int, total: int, status: str) -> None:
@@ -378,21 +380,29 @@ def _turntable_first(clouds, pairs: list[_FirstPair], options: AlignOptions, pro
     if step is None or not step.overrules(options.turntable):
         return pairs, tried
     redo = [i for i, (_, first) in enumerate(pairs) if first.result is not None and not first.ok]
+
+    def from_step(i: int, key: _Key, first: FirstLine) -> FirstLine:
+        return _from_step_first(first, clouds[key[0]], clouds[key[1]], step, options)
+
+    pairs = _redo(pairs, redo, from_step, options, progress,
+                  lambda key, first: _status(key[0], key[1], first.result, "the fallback"))
+    tried.update((i, step.T) for i in redo)
+    return pairs, tried
+
+
+def _redo(pairs: list, redo: Sequence[int], work: Callable, options: AlignOptions, progress,
+          status: Callable) -> list:
+    """`pairs` (a list of (key, value)) with pairs[i]'s value replaced by work(i, key,
+    value) for each i in `redo`, options.workers at a time on threads, the "turntable"
+    stage's progress reported per pair in order with status(key, new value)."""
     pairs = list(pairs)
     if redo:
         progress("turntable", 0, len(redo), "")
-
-    def from_step(i: int) -> FirstLine:
-        (s, t, _), first = pairs[i]
-        return _from_step_first(first, clouds[s], clouds[t], step, options)
-
-    firsts = map_in_threads(from_step, redo, options.workers)
-    for done, (i, first) in enumerate(zip(redo, firsts, strict=True)):
-        (s, t, kind), _ = pairs[i]
-        pairs[i] = ((s, t, kind), first)
-        tried[i] = step.T
-        progress("turntable", done + 1, len(redo), _status(s, t, first.result, "the fallback"))
-    return pairs, tried
+    done = map_in_threads(lambda i: work(i, *pairs[i]), redo, options.workers)
+    for count, (i, value) in enumerate(zip(redo, done, strict=True)):
+        pairs[i] = (pairs[i][0], value)
+        progress("turntable", count + 1, len(redo), status(*pairs[i]))
+    return pairs
 
 
 def _from_step_first(first: FirstLine, source: ScanCloud, target: ScanCloud, step: CommonStep,
@@ -530,20 +540,13 @@ def _recheck(clouds, pairs: list[_Pair], candidates: Iterable[int], step: Common
     overrules = step.overrules(options.turntable) or doubted
     redo = [i for i in candidates if not pairs[i][1].ok or (
         overrules and not step.contains(pairs[i][1].T_1_from_0, size, options.turntable))]
-    pairs = list(pairs)
-    if redo:
-        progress("turntable", 0, len(redo), "")
 
-    def with_step(i: int) -> PairResult:
-        (s, t, _), result = pairs[i]
+    def with_step(i: int, key: _Key, result: PairResult) -> PairResult:
         again = tried is not None and i in tried and np.array_equal(tried[i], step.T)
-        return _with_step(result, clouds[s], clouds[t], step, options, again)
+        return _with_step(result, clouds[key[0]], clouds[key[1]], step, options, again)
 
-    results = map_in_threads(with_step, redo, options.workers)
-    for done, (i, result) in enumerate(zip(redo, results, strict=True)):
-        (s, t, kind), _ = pairs[i]
-        pairs[i] = ((s, t, kind), result)
-        progress("turntable", done + 1, len(redo), _status(s, t, result))
+    pairs = _redo(pairs, redo, with_step, options, progress,
+                  lambda key, result: _status(key[0], key[1], result))
     return pairs, step, tuple(pairs[i][0][:2] for i in sorted({*redo, *(tried or {})}))
 
 
@@ -585,7 +588,7 @@ def _closures(views, clouds, pairs, loop: bool, options: AlignOptions, estimator
     `_turntable_first` does for the odometry; `_loop_turntable` would register it from
     the step anyway)."""
     n = len(views)
-    wanted: list[tuple[int, int, EdgeKind]] = []
+    wanted: list[_Key] = []
     if options.skip_edges:
         wanted += [(k, k + 2, "skip") for k in range(n - 2)]
     if loop:
@@ -676,7 +679,7 @@ def _joint_warnings(joint: JointResult | None) -> tuple[str, ...]:
             f"{'it keeps its pose-graph pose' if one else 'they keep their pose-graph poses'}",)
 
 
-def _report(key: tuple[int, int, EdgeKind], result: PairResult, size: float,
+def _report(key: _Key, result: PairResult, size: float,
             pruned: bool) -> PairReport:
     """The report of a pair from its best candidate."""
     (source, target, kind), best = key, result.best
