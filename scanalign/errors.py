@@ -11,3 +11,8 @@ class InputError(ScanalignError):
 
 class RegistrationError(ScanalignError):
     """A sequence that cannot be aligned (with --strict, or nothing aligns at all)."""
+
+
+class OutputError(ScanalignError):
+    """An output that could not be written (a full disk, no permission); the message
+    names it."""

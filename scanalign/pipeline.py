@@ -35,6 +35,8 @@ from scanalign.graph import (
     optimise,
     view_indexed_graph,
 )
+from scanalign.io.atomic import all_or_nothing
+from scanalign.io.files import file_sha256s
 from scanalign.io.outputs import check_output_paths
 from scanalign.io.png import write_png
 from scanalign.io.pointcloud import rounded, write_mesh, write_point_cloud, write_pose_graph, write_poses
@@ -777,7 +779,8 @@ class Provenance:
     the classical pipeline), the weights of the refined pose's passes and their sha256
     (None where no refined pose was asked for), and the options that change the result
     (deterministic: False where registration ran on Open3D's threads, whose result can
-    differ between runs)."""
+    differ between runs); view_sha256: each depth file's sha256, by which `eval --poses`
+    tells a report of other scans."""
 
     scanalign: str
     input: str
@@ -796,6 +799,7 @@ class Provenance:
     refine_weights: str | None = None
     refine_weights_sha256: str | None = None
     deterministic: bool = True
+    view_sha256: tuple[str, ...] = ()
 
     @classmethod
     def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
@@ -813,7 +817,7 @@ class Provenance:
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
                    depth_scale, isolation.window if isolation else None,
                    bool(isolation and isolation.remove_plane), *named(refine_weights),
-                   options.deterministic)
+                   options.deterministic, file_sha256s(depth_files))
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
@@ -824,23 +828,25 @@ def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:
 
 def write_outputs(result: AlignResult, views: Sequence[View], outputs: AlignOutputs,
                   provenance: Provenance | None = None) -> None:
-    """Write the cloud and whatever else `outputs` names, each file atomically; the
+    """Write the cloud and whatever else `outputs` names: all of them or none (an
+    OutputError naming the file that could not be written, e.g. on a full disk); the
     preview is rendered before anything is written. provenance: what made the result,
     recorded in the poses report."""
     if outputs.mesh is not None and result.mesh is None:
         raise ValueError("a mesh output needs AlignOptions.mesh")
     preview = render_preview(result, views) if outputs.preview is not None else None
-    write_point_cloud(outputs.cloud, result.cloud.to_open3d())
-    if outputs.mesh is not None:
-        write_mesh(outputs.mesh, result.mesh)
-    if outputs.poses is not None:
-        write_poses(outputs.poses, result.n_views, result.T_world_from_view, result.pairs,
-                    result.world, provenance)
-    if outputs.pose_graph is not None:
-        write_pose_graph(outputs.pose_graph, view_indexed_graph(
-            result.pose_graph, result.pose_graph_views, result.n_views, result.T_world_from_view))
-    if preview is not None:
-        write_png(outputs.preview, preview)
+    with all_or_nothing():
+        write_point_cloud(outputs.cloud, result.cloud.to_open3d())
+        if outputs.mesh is not None:
+            write_mesh(outputs.mesh, result.mesh)
+        if outputs.poses is not None:
+            write_poses(outputs.poses, result.n_views, result.T_world_from_view, result.pairs,
+                        result.world, provenance)
+        if outputs.pose_graph is not None:
+            write_pose_graph(outputs.pose_graph, view_indexed_graph(
+                result.pose_graph, result.pose_graph_views, result.n_views, result.T_world_from_view))
+        if preview is not None:
+            write_png(outputs.preview, preview)
 
 
 def render_preview(result: AlignResult, views: Sequence[View]) -> np.ndarray:

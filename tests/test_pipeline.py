@@ -11,7 +11,7 @@ import open3d as o3d
 import pytest
 import trimesh
 
-from scanalign.errors import InputError, RegistrationError
+from scanalign.errors import InputError, OutputError, RegistrationError
 from scanalign.fuse import FuseOptions, MeshOptions, fuse_views
 from scanalign.geometry.transforms import (
     invert,
@@ -537,7 +537,7 @@ class TestOutputs:
             raise OSError("disk full")
 
         monkeypatch.setattr(o3d.t.io, "write_point_cloud", broken)
-        with pytest.raises(OSError, match="disk full"):
+        with pytest.raises(OutputError, match="cloud.ply: could not be written: disk full"):
             write_outputs(aligned8[0], turntable8, AlignOutputs(cloud=tmp_path / "cloud.ply"))
         assert list(tmp_path.iterdir()) == []
 

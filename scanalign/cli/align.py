@@ -123,12 +123,10 @@ def align_command(
 def _load(scans: Path, depth_scale: float, isolation):
     """(views, the depth file of each view, for messages, the reader's notes), each view
     kept to `isolation`."""
-    from scanalign.io.rgbd import depth_frames, is_rgbd_recording, read_scans
+    from scanalign.io.rgbd import read_scans, scan_depth_files
 
     sequence = read_scans(scans, depth_scale, isolation)
-    if is_rgbd_recording(scans):
-        return sequence.views, depth_frames(scans), sequence.notes
-    return sequence.views, [scans / f"depth{k}.png" for k in sequence.view_ids], sequence.notes
+    return sequence.views, scan_depth_files(scans, sequence), sequence.notes
 
 
 def _kept(isolation) -> str:
@@ -144,6 +142,8 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
     file, the refined pose's weights file or None where `methods` has no refined pose),
     or (no hypotheses, None, None) for methods empty: the classical pipeline."""
     if methods == ():
+        if weights is not None:
+            warn(f"{weights}: not used: --pose none aligns without the network")
         return (lambda view0, view1: []), None, None
     from scanalign.register.network import (
         DEFAULT_HYPOTHESES,

@@ -33,12 +33,16 @@ LOG_WIDTH = 160
 line is not split mid-value, a table's columns stay in one table."""
 
 
+def writes_to_log(stderr: bool = False) -> bool:
+    """Whether stdout (stderr) goes to a file or a pipe with no $COLUMNS to lay it out."""
+    return not (Console(stderr=stderr).is_terminal or "COLUMNS" in os.environ)
+
+
 def make_console(stderr: bool = False) -> Console:
     """A console that wraps at the terminal's width, and never wraps printed lines when
     writing to a log."""
-    terminal = Console(stderr=stderr)
-    if terminal.is_terminal or "COLUMNS" in os.environ:
-        return terminal
+    if not writes_to_log(stderr):
+        return Console(stderr=stderr)
     return Console(stderr=stderr, width=LOG_WIDTH, soft_wrap=True)
 
 

@@ -19,6 +19,7 @@ from scanalign.evaluate.report import (
     write_report_json,
 )
 from scanalign.evaluate.sequences import AlignChoice, SequenceEvaluation, evaluate_poses
+from scanalign.io.atomic import all_or_nothing
 from scanalign.io.dataset import is_dataset
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE
 from scanalign.isolate import Isolation
@@ -81,16 +82,19 @@ def tables(evaluation: Evaluation) -> list[Table]:
 
 def write_outputs(evaluation: Evaluation, seed: int, json_path: Path | None = None,
                   markdown_path: Path | None = None, plot_path: Path | None = None) -> None:
-    """The JSON (every figure, versions, seed), the markdown tables and the recall plot."""
+    """The JSON (every figure, versions, seed), the markdown tables and the recall plot:
+    all of those asked for, or none (an OutputError naming the file that could not be
+    written)."""
     kind = "pairs" if isinstance(evaluation, PairEvaluation) else "sequence"
-    if json_path is not None:
-        write_report_json(json_path, report_json(kind, evaluation, seed))
-    if markdown_path is not None:
-        write_markdown(markdown_path, tables(evaluation))
-    if plot_path is not None:
-        sequence = isinstance(evaluation, SequenceEvaluation)
-        plot_recall(recall_panels(evaluation), plot_path,
-                    FINE_THRESHOLDS_DEG if sequence else THRESHOLDS_DEG)
+    with all_or_nothing():
+        if json_path is not None:
+            write_report_json(json_path, report_json(kind, evaluation, seed))
+        if markdown_path is not None:
+            write_markdown(markdown_path, tables(evaluation))
+        if plot_path is not None:
+            sequence = isinstance(evaluation, SequenceEvaluation)
+            plot_recall(recall_panels(evaluation), plot_path,
+                        FINE_THRESHOLDS_DEG if sequence else THRESHOLDS_DEG)
 
 
 def recall_panels(evaluation: Evaluation) -> dict:

@@ -1,13 +1,21 @@
-"""Atomic writes: a temporary file in the target's folder, then a rename."""
+"""Atomic writes: a temporary file in the target's folder, then a rename; inside
+`all_or_nothing`, the renames of several outputs wait until every one is written."""
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import json
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+from scanalign.errors import OutputError
+
+# (temporary, target) renames held back by the `all_or_nothing` block in progress.
+_pending: contextvars.ContextVar[list[tuple[Path, Path]] | None] = contextvars.ContextVar(
+    "pending_renames", default=None)
 
 
 @contextlib.contextmanager
@@ -15,21 +23,67 @@ def atomic_path(target: Path) -> Iterator[Path]:
     """Yield a temporary path with the target's suffix; rename it onto `target` on success.
 
     The suffix is kept because writers such as Open3D and OpenCV choose the format by it.
+    An OSError while writing (a full disk, no permission) becomes an OutputError naming
+    `target`; nothing is left behind. Inside `all_or_nothing` the rename waits for the
+    block's end.
     """
     target = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
+    except OSError as err:
+        raise OutputError(f"{target}: cannot be written: {err.strerror or err}") from err
     os.close(fd)
     # mkstemp makes the file private (0600); give it the mode a plain open() would.
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)
     tmp_path = Path(tmp)
+    kept = False
     try:
         yield tmp_path
-        os.replace(tmp_path, target)
+        pending = _pending.get()
+        if pending is None:
+            os.replace(tmp_path, target)
+        else:
+            pending.append((tmp_path, target))
+            kept = True
+    except OSError as err:
+        raise OutputError(f"{target}: could not be written: {err.strerror or err}") from err
     finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+        if not kept:
+            tmp_path.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def all_or_nothing() -> Iterator[None]:
+    """A block whose atomic writes land together: each output is written to its
+    temporary file, and only when the block ends without an error are they all renamed
+    into place; otherwise every temporary is deleted. A run that fails while writing its
+    third output (the disk full) leaves neither of the first two. A block inside another
+    lands with the outer one."""
+    if _pending.get() is not None:
+        yield
+        return
+    pending: list[tuple[Path, Path]] = []
+    token = _pending.set(pending)
+    try:
+        yield
+    except BaseException:
+        _discard(pending)
+        raise
+    finally:
+        _pending.reset(token)
+    for i, (tmp, target) in enumerate(pending):
+        try:
+            os.replace(tmp, target)
+        except OSError as err:
+            _discard(pending[i:])
+            raise OutputError(f"{target}: could not be written: {err.strerror or err}") from err
+
+
+def _discard(pending: list[tuple[Path, Path]]) -> None:
+    for tmp, _ in pending:
+        tmp.unlink(missing_ok=True)
 
 
 def remove_torn_writes(target: Path) -> None:

@@ -8,6 +8,7 @@ prints its errors on stderr) are kept off the terminal, since the error says it 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import sys
@@ -28,6 +29,8 @@ its lost rows grey."""
 def read_bytes(path: Path) -> bytes:
     """The file's bytes; InputError when it is missing or cannot be read."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a file")
     if not path.is_file():
         raise InputError(f"{path}: file is missing")
     try:
@@ -66,13 +69,14 @@ def read_image(path: Path, flags: int) -> np.ndarray | None:
     data = read_bytes(path)
     if Path(path).suffix.lower() in JPEG_SUFFIXES and not data.rstrip(b"\0").endswith(JPEG_END):
         raise InputError(f"{path}: JPEG is truncated (no end marker)")
-    with _stderr_silenced():
+    with stderr_silenced():
         return cv2.imdecode(np.frombuffer(data, np.uint8), flags)
 
 
 @contextlib.contextmanager
-def _stderr_silenced() -> Iterator[None]:
-    """File descriptor 2 points at /dev/null inside (C libraries write there directly)."""
+def stderr_silenced() -> Iterator[None]:
+    """File descriptor 2 points at /dev/null inside (C libraries write there directly:
+    libpng's errors on reading, RPly's on a failed PLY write)."""
     sys.stderr.flush()
     saved = os.dup(2)
     try:
@@ -82,3 +86,8 @@ def _stderr_silenced() -> Iterator[None]:
     finally:
         os.dup2(saved, 2)
         os.close(saved)
+
+
+def file_sha256s(paths) -> tuple[str, ...]:
+    """The sha256 (hex) of each file's bytes, in order."""
+    return tuple(hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths)

@@ -46,7 +46,8 @@ def check_output_paths(paths: Sequence[Path | None], inputs: Sequence[Path] = ()
         resolved = path.resolve()
         folder = resolved.parent
         if not folder.is_dir():
-            raise InputError(f"{path}: folder {folder} does not exist")
+            what = "is a file, not a folder" if folder.exists() else "does not exist"
+            raise InputError(f"{path}: folder {folder} {what}")
         if not os.access(folder, os.W_OK):
             raise InputError(f"{path}: folder {folder} is not writable")
         if resolved in resolved_inputs:

@@ -1,6 +1,9 @@
 """Alignment outputs on disk: binary PLY clouds and meshes, the poses report (JSON) and the
 Open3D pose graph (JSON). Every file is written to a temporary name in its folder and
-renamed, so a failed write leaves nothing behind.
+renamed, so a failed write leaves nothing behind. Open3D's writers report success
+even when the disk fills halfway, so each file Open3D writes is checked for the size its
+PLY header promises (or, for the pose graph, that its JSON reads back) before it is
+renamed.
 
 Poses JSON: {"convention": ..., "world": ..., "views": [{"view": k,
 "T_world_from_view": 4x4 rows or null}], "pairs": [one object per pair report],
@@ -23,6 +26,7 @@ import open3d as o3d
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import atomic_path, write_json
+from scanalign.io.files import stderr_silenced
 
 if TYPE_CHECKING:
     from scanalign.pipeline import PairReport, Provenance
@@ -45,25 +49,71 @@ def write_point_cloud(path: Path, cloud: o3d.geometry.PointCloud) -> None:
     if cloud.has_colors():
         points.point.colors = o3d.core.Tensor(
             np.clip(np.rint(np.asarray(cloud.colors) * 255), 0, 255).astype(np.uint8))
-    with atomic_path(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp, stderr_silenced():
         if not o3d.t.io.write_point_cloud(str(tmp), points, write_ascii=False, compressed=False):
-            raise OSError(f"{path}: Open3D could not write the point cloud")
+            raise OSError("Open3D could not write the point cloud")
+        check_ply_complete(tmp)
 
 
 def write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
     """A binary PLY triangle mesh."""
-    with atomic_path(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp, stderr_silenced():
         if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False):
-            raise OSError(f"{path}: Open3D could not write the mesh")
+            raise OSError("Open3D could not write the mesh")
+        check_ply_complete(tmp)
 
 
 def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGraph) -> None:
     """The Open3D pose graph JSON (nodes: T_world_from_view; edges: T_target_from_source);
     `align` writes node k for view k (graph.view_indexed_graph)."""
-    with atomic_path(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp, stderr_silenced():
         o3d.io.write_pose_graph(str(tmp), _rounded_graph(pose_graph))  # returns None, success or not
-        if tmp.stat().st_size == 0:
-            raise OSError(f"{path}: Open3D could not write the pose graph")
+        try:
+            json.loads(tmp.read_bytes())
+        except ValueError:
+            raise OSError("Open3D wrote an incomplete pose graph (is the disk full?)") from None
+
+
+_PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2,
+                   "int16": 2, "uint16": 2, "int": 4, "uint": 4, "int32": 4, "uint32": 4,
+                   "float": 4, "float32": 4, "double": 8, "float64": 8}
+
+
+def check_ply_complete(path: Path) -> None:
+    """OSError unless the binary PLY at `path` is as long as its header says: every
+    element's fixed-size properties, and list properties as triangles (one count, three
+    indices: how Open3D writes a mesh's faces). An ASCII PLY is not checked."""
+    data_start, expected = _ply_expected_size(Path(path))
+    if expected is None:
+        return
+    size = Path(path).stat().st_size - data_start
+    if size != expected:
+        raise OSError(f"the PLY came out {size} bytes of data where its header promises "
+                      f"{expected} (is the disk full?)")
+
+
+def _ply_expected_size(path: Path) -> tuple[int, int | None]:
+    """(bytes of the header, bytes of data its elements need), None for ASCII."""
+    with open(path, "rb") as f:
+        lines = []
+        while not lines or lines[-1].strip() != b"end_header":
+            line = f.readline()
+            if not line:
+                raise OSError("the PLY ends inside its header (is the disk full?)")
+            lines.append(line)
+        header_bytes = f.tell()
+    words = [line.decode("ascii", "replace").split() for line in lines]
+    if any(w[:2] == ["format", "ascii"] for w in words):
+        return header_bytes, None
+    total, count = 0, 0
+    for w in words:
+        if w[:1] == ["element"]:
+            count = int(w[2])
+        elif w[:2] == ["property", "list"]:
+            total += count * (_PLY_TYPE_BYTES[w[2]] + 3 * _PLY_TYPE_BYTES[w[3]])
+        elif w[:1] == ["property"]:
+            total += count * _PLY_TYPE_BYTES[w[1]]
+    return header_bytes, total
 
 
 def write_poses(path: Path, n_views: int, T_world_from_view: Mapping[int, np.ndarray],
@@ -95,8 +145,9 @@ class ReportedPair:
 @dataclasses.dataclass(frozen=True)
 class PoseReport:
     """A poses report read back: T_world_from_view (4, 4) of every aligned view, the
-    number of views it covers, its world, its pairs, and what of the views it kept
-    (its provenance's depth window (near, far) or None, and plane removal)."""
+    number of views it covers, its world, its pairs, what of the views it kept (its
+    provenance's depth window (near, far) or None, and plane removal), and the sha256 of
+    each view's depth file (empty where the report does not say)."""
 
     T_world_from_view: dict[int, np.ndarray]
     n_views: int
@@ -104,6 +155,7 @@ class PoseReport:
     pairs: tuple[ReportedPair, ...]
     depth_range: tuple[float | None, float | None] | None = None
     remove_plane: bool = False
+    view_sha256: tuple[str, ...] = ()
 
 
 def read_pose_report(path: Path) -> PoseReport:
@@ -121,7 +173,8 @@ def read_pose_report(path: Path) -> PoseReport:
         window = made.get("depth_range")
         depth_range = None if window is None else tuple(None if x is None else float(x) for x in window)
         return PoseReport(poses, len(report["views"]), str(report.get("world", "unknown")), pairs,
-                          depth_range, bool(made.get("remove_plane", False)))
+                          depth_range, bool(made.get("remove_plane", False)),
+                          tuple(str(h) for h in made.get("view_sha256", ())))
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
         raise InputError(f"{path}: not a readable poses report ({err})") from None
 

@@ -96,6 +96,13 @@ def depth_frames(folder: Path) -> list[Path]:
     return _frames(Path(folder) / "depth")
 
 
+def scan_depth_files(folder: Path, sequence: Sequence) -> list[Path]:
+    """The depth file of each view of `sequence` as read_scans read it from `folder`."""
+    if is_rgbd_recording(folder):
+        return depth_frames(folder)
+    return [Path(folder) / f"depth{k}.png" for k in sequence.view_ids]
+
+
 def read_rgbd_recording(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) -> list[View]:
     """Convert a recording into views: range depth (metres), vertex and normal maps.
 

@@ -152,6 +152,10 @@ def test_fewer_than_two_views(tmp_path):
 def test_output_folder_missing(sequence, tmp_path):
     _expect_refusal(_align(sequence, "-o", tmp_path / "nope" / "c.ply", "--pose", "none"),
                     "does not exist", tmp_path)
+    (tmp_path / "afile").write_text("")
+    _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--preview", tmp_path / "afile" / "p.png",
+                           "--pose", "none"),
+                    f"folder {tmp_path / 'afile'} is a file, not a folder", tmp_path)
 
 
 def test_output_would_overwrite_an_input(sequence):
@@ -314,3 +318,33 @@ def test_a_depth_range_that_leaves_a_view_too_little_is_named(sequence, tmp_path
                            "--depth-range", ":1"),
                     f"{sequence / 'depth0.png'}: only 0 valid depth pixels within --depth-range",
                     tmp_path)
+
+
+def test_a_full_disk_while_writing_leaves_no_output(sequence, tmp_path, monkeypatch):
+    # The cloud is written first; the poses report, written next, finds the disk full.
+    import errno
+
+    import scanalign.io.atomic as atomic
+
+    real = atomic.write_bytes
+
+    def full_for_json(target, data):
+        if str(target).endswith(".json"):
+            with atomic.atomic_path(target):
+                raise OSError(errno.ENOSPC, "No space left on device")
+        real(target, data)
+
+    monkeypatch.setattr(atomic, "write_bytes", full_for_json)
+    result = _align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", "--poses", tmp_path / "p.json",
+                    "--preview", tmp_path / "v.png")
+    _expect_refusal(result, f"{tmp_path / 'p.json'}: could not be written: No space left on device", tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_weights_given_with_pose_none_are_said_to_be_unused(sequence, tmp_path, tiny_weights):
+    result = _align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", "--weights", tiny_weights,
+                    "--poses", tmp_path / "p.json")
+    assert result.exit_code == 0, result.output
+    printed = " ".join(result.output.split())
+    assert f"{tiny_weights}: not used: --pose none aligns without the network" in printed
+    assert json.loads((tmp_path / "p.json").read_text())["provenance"]["weights"] is None

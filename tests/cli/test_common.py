@@ -61,3 +61,15 @@ def test_a_log_file_gets_whole_lines_and_wide_tables(monkeypatch):
     with plain.capture() as captured:
         plain.print("time: prepare 0.07 s, " * 12)
     assert captured.get().count("\n") > 1
+
+
+def test_help_piped_to_a_file_keeps_every_option_name_whole():
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "TERMINAL_WIDTH")}
+    help_text = subprocess.run([sys.executable, "-m", "scanalign", "align", "--help"], env=env,
+                               capture_output=True, text=True, check=True).stdout
+    # At 80 columns the option table cut names such as --no-deterministic to "--no-determini…".
+    assert "--no-deterministic" in help_text and "…" not in help_text

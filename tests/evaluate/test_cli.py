@@ -207,6 +207,15 @@ def test_a_poses_report_from_align_is_scored_without_aligning_again(turntable, t
     report = json.loads((tmp_path / "s.json").read_text())["evaluation"]
     assert report["estimator"] == f"poses file ({tmp_path / 'poses.json'})"
     assert report["trajectory"]["rotation_rmse_deg"] < 2.0 and report["seconds"] is None
+    assert "made from other scans" not in result.output
+    # The same report against a copy of the sequence whose view 1 is another scan.
+    other = tmp_path / "other"
+    shutil.copytree(turntable, other)
+    shutil.copy(turntable / "depth2.png", other / "depth1.png")
+    result = run(other, "--gt", "--poses", tmp_path / "poses.json")
+    assert result.exit_code == 0, result.output
+    assert (f"poses.json: made from other scans than {other} (the depth files of views 1 differ"
+            in " ".join(result.output.split()))
     for args, message in (((turntable, "--gt", "--poses", tmp_path / "poses.json", "--weights", tiny_weights),
                            "--weights, --methods and --limit do not apply"),
                           ((pair_dataset, "--gt", "--poses", tmp_path / "poses.json"),
@@ -284,3 +293,13 @@ def test_the_room_around_a_scan_is_cut_away_as_for_align(pair_dataset, tmp_path)
     assert scored["object_size"] == isolated["object_size"]
     result = run(room, "--gt", "--poses", report, "--depth-range", ":4")
     assert result.exit_code == 2 and "aligned with --depth-range :5 and --remove-plane" in result.output
+
+
+def test_a_sequence_of_one_view_is_named(turntable, tmp_path):
+    one = tmp_path / "one"
+    one.mkdir()
+    for name in ("image0.png", "depth0.png", "normal0.png", "data0.json", "object.ply"):
+        shutil.copy(turntable / name, one / name)
+    result = run(one, "--gt")
+    assert result.exit_code == 2, result.output
+    assert f"{one}: holds 1 view(s); at least 2 are needed" in " ".join(result.output.split())

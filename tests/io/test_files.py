@@ -24,6 +24,9 @@ def test_a_file_that_cannot_be_read_is_named(tmp_path, monkeypatch):
 def test_missing_binary_and_malformed_files(tmp_path):
     with pytest.raises(InputError, match="a.json: file is missing"):
         read_bytes(tmp_path / "a.json")
+    (tmp_path / "depth1.png").mkdir()
+    with pytest.raises(InputError, match="depth1.png: is a folder, not a file"):
+        read_bytes(tmp_path / "depth1.png")
     (tmp_path / "b.json").write_bytes(b"\xff\xfe\x00")
     with pytest.raises(InputError, match="b.json: not a text file"):
         read_json(tmp_path / "b.json")
