@@ -88,6 +88,14 @@ class Isolation:
     def windowed(self) -> bool:
         return self.window is not None
 
+    def kept_text(self) -> str:
+        """Which pixels a view's valid count is of, for messages (' within --depth-range
+        and beside the planes --remove-plane removed'; '' when everything is kept)."""
+        kept = [what for what, on in ((" within --depth-range", self.windowed),
+                                      (" beside the planes --remove-plane removed", self.remove_plane))
+                if on]
+        return " and".join(kept)
+
     def window_text(self) -> str:
         """The window as --depth-range takes it ('0.3:0.9', ':5'), '(none)' without one."""
         if self.window is None:

@@ -36,7 +36,7 @@ from scanalign.graph import (
     view_indexed_graph,
 )
 from scanalign.io.atomic import all_or_nothing
-from scanalign.io.files import file_sha256s
+from scanalign.io.files import image_sha256s
 from scanalign.io.outputs import check_output_paths
 from scanalign.io.png import write_png
 from scanalign.io.pointcloud import rounded, write_mesh, write_point_cloud, write_pose_graph, write_poses
@@ -779,8 +779,8 @@ class Provenance:
     the classical pipeline), the weights of the refined pose's passes and their sha256
     (None where no refined pose was asked for), and the options that change the result
     (deterministic: False where registration ran on Open3D's threads, whose result can
-    differ between runs); view_sha256: each depth file's sha256, by which `eval --poses`
-    tells a report of other scans."""
+    differ between runs); view_sha256: the sha256 of each depth file's pixels, by which
+    `eval --poses` tells a report of other scans."""
 
     scanalign: str
     input: str
@@ -817,7 +817,7 @@ class Provenance:
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
                    depth_scale, isolation.window if isolation else None,
                    bool(isolation and isolation.remove_plane), *named(refine_weights),
-                   options.deterministic, file_sha256s(depth_files))
+                   options.deterministic, image_sha256s(depth_files))
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:

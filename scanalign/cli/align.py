@@ -103,7 +103,7 @@ def align_command(
     views, depth_files, notes = _load(scans, depth_scale, isolation)
     for note in notes:
         warn(note)
-    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files, _kept(isolation))
+    check_views(views, AlignOptions.min_valid_pixels, scans, depth_files, isolation.kept_text())
     estimator, weights_used, refine_used = _estimator(weights, POSE_HYPOTHESES[pose])
     options = AlignOptions(fuse=FuseOptions(voxel=voxel, color_by=color_by.value),
                            mesh=MeshOptions() if mesh is not None else None, loop=loop,
@@ -127,14 +127,6 @@ def _load(scans: Path, depth_scale: float, isolation):
 
     sequence = read_scans(scans, depth_scale, isolation)
     return sequence.views, scan_depth_files(scans, sequence), sequence.notes
-
-
-def _kept(isolation) -> str:
-    """Which pixels a view's count is of, for check_views' message."""
-    kept = [what for what, on in ((" within --depth-range", isolation.windowed),
-                                  (" beside the planes --remove-plane removed", isolation.remove_plane))
-            if on]
-    return " and".join(kept)
 
 
 def _estimator(weights: Path | None, methods: tuple[str, ...] | None):

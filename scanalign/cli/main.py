@@ -10,12 +10,36 @@ from scanalign.cli import align, info, synth, train
 from scanalign.cli import eval as eval_cmd
 from scanalign.cli.common import LOG_WIDTH, writes_to_log
 
-if typer.rich_utils.MAX_WIDTH is None and writes_to_log():
-    # --help piped to a pager or a file: laid out as wide as the logs, not cut to 80
-    # columns with option names ending in "..." ($TERMINAL_WIDTH still decides).
-    typer.rich_utils.MAX_WIDTH = LOG_WIDTH
 
-app = typer.Typer(
+class ScanalignApp(typer.Typer):
+    """The app, whose help piped to a pager or a file is laid out as wide as the logs."""
+
+    def __call__(self, *args, **kwargs):
+        _help_as_wide_as_logs()
+        return super().__call__(*args, **kwargs)
+
+
+def _help_as_wide_as_logs() -> None:
+    """Typer lays out --help (stdout) and usage errors (stderr) at one width, 80 columns
+    off a terminal, which cut option names to "--no-determini...". Its help console alone
+    is widened where stdout is a file or a pipe (and $TERMINAL_WIDTH is not set): an error
+    box on the terminal keeps the terminal's width. Typer has no setting for one of the
+    two, so its console maker is wrapped (left as it is if a later Typer renames it)."""
+    make = getattr(typer.rich_utils, "_get_rich_console", None)
+    if make is None or typer.rich_utils.MAX_WIDTH is not None or getattr(make, "widened", False):
+        return
+
+    def console(stderr: bool = False):
+        made = make(stderr)
+        if not stderr and writes_to_log():
+            made.width = LOG_WIDTH
+        return made
+
+    console.widened = True
+    typer.rich_utils._get_rich_console = console
+
+
+app = ScanalignApp(
     name="scanalign",
     help="Align a turntable sequence of partial RGB-D scans into one fused point cloud.",
     no_args_is_help=True,

@@ -31,7 +31,7 @@ from scanalign.evaluate.sequence_metrics import (
 )
 from scanalign.fuse import FuseOptions, fuse_views
 from scanalign.geometry.transforms import apply, invert, make_transform, relative_pose
-from scanalign.io.files import file_sha256s
+from scanalign.io.files import image_sha256s
 from scanalign.io.pointcloud import PoseReport, read_mesh, read_pose_report
 from scanalign.io.rgbd import DEFAULT_DEPTH_SCALE, is_rgbd_recording, read_scans, scan_depth_files
 from scanalign.io.sequence import Sequence
@@ -170,7 +170,7 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
     # Checked here, where the messages can name the folder and the depth files.
     check_views(sequence.views, options.min_valid_pixels, Path(folder),
-                scan_depth_files(Path(folder), sequence))
+                scan_depth_files(Path(folder), sequence), (isolation or Isolation()).kept_text())
     check_sequence_ground_truth(sequence)
     # Read before the alignment: a damaged mesh is bad input, found before heavy work.
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
@@ -274,7 +274,7 @@ def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
     check_sequence_ground_truth(sequence)
     mesh = read_mesh(sequence.mesh_path) if sequence.mesh_path is not None else None
     _check_report_fits(report, len(sequence.views), Path(poses_path), Path(folder))
-    warnings = _other_scans(report, scan_depth_files(Path(folder), sequence), Path(poses_path), Path(folder))
+    warnings = _other_scans(report, scan_depth_files(Path(folder), sequence), Path(poses_path))
     poses = report.T_world_from_view
     aligned = sorted(poses)
     cloud = fuse_views([sequence.views[k] for k in aligned], [poses[k] for k in aligned],
@@ -286,19 +286,19 @@ def evaluate_poses(folder: Path, poses_path: Path, seed: int = 0,
                     warnings=warnings, mesh=mesh)
 
 
-def _other_scans(report: PoseReport, depth_files: list[Path], path: Path, folder: Path) -> tuple[str, ...]:
-    """A warning when the report was made from other scans than `folder` holds (its
-    depth files' sha256 differ), which would measure one sequence's poses against
+def _other_scans(report: PoseReport, depth_files: list[Path], path: Path) -> tuple[str, ...]:
+    """A warning when the report was made from other scans than `depth_files` (the
+    sha256 of their pixels differ), which would measure one sequence's poses against
     another's truth; none for a report that does not record them."""
     if not report.view_sha256:
         return ()
-    differ = [k for k, (recorded, now) in enumerate(zip(report.view_sha256, file_sha256s(depth_files)))
-              if recorded != now]
+    now = image_sha256s(depth_files)
+    differ = [str(depth_files[k]) for k in range(len(depth_files))
+              if k >= len(report.view_sha256) or report.view_sha256[k] != now[k]]
     if not differ:
         return ()
-    return (f"{path}: made from other scans than {folder} (the depth files of views "
-            f"{', '.join(map(str, differ))} differ from those it aligned): the figures compare "
-            "its poses with another sequence's ground truth",)
+    return (f"{path}: made from other scans (the depth of {', '.join(differ)} differs from what it "
+            "aligned): the figures compare its poses with another sequence's ground truth",)
 
 
 def _report_isolation(report: PoseReport, given: Isolation | None, path: Path) -> Isolation:

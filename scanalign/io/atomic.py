@@ -31,7 +31,7 @@ def atomic_path(target: Path) -> Iterator[Path]:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix, dir=target.parent)
     except OSError as err:
-        raise OutputError(f"{target}: cannot be written: {err.strerror or err}") from err
+        raise OutputError(f"{target}: could not be written: {err.strerror or err}") from err
     os.close(fd)
     # mkstemp makes the file private (0600); give it the mode a plain open() would.
     umask = os.umask(0)
@@ -59,8 +59,10 @@ def all_or_nothing() -> Iterator[None]:
     """A block whose atomic writes land together: each output is written to its
     temporary file, and only when the block ends without an error are they all renamed
     into place; otherwise every temporary is deleted. A run that fails while writing its
-    third output (the disk full) leaves neither of the first two. A block inside another
-    lands with the outer one."""
+    third output (the disk full) leaves neither of the first two. The renames, in the
+    files' own folders, come last; one that fails (or is interrupted) leaves those
+    before it done and deletes the temporaries after it. A block inside another lands
+    with the outer one."""
     if _pending.get() is not None:
         yield
         return
@@ -76,9 +78,11 @@ def all_or_nothing() -> Iterator[None]:
     for i, (tmp, target) in enumerate(pending):
         try:
             os.replace(tmp, target)
-        except OSError as err:
+        except BaseException as err:
             _discard(pending[i:])
-            raise OutputError(f"{target}: could not be written: {err.strerror or err}") from err
+            if isinstance(err, OSError):
+                raise OutputError(f"{target}: could not be written: {err.strerror or err}") from err
+            raise
 
 
 def _discard(pending: list[tuple[Path, Path]]) -> None:

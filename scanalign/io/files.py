@@ -88,6 +88,16 @@ def stderr_silenced() -> Iterator[None]:
         os.close(saved)
 
 
-def file_sha256s(paths) -> tuple[str, ...]:
-    """The sha256 (hex) of each file's bytes, in order."""
-    return tuple(hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths)
+def image_sha256s(paths) -> tuple[str, ...]:
+    """The sha256 (hex) of each image's decoded pixels with their type and shape: the
+    same for a file compressed again without changing a pixel. InputError as
+    `read_image` for a file that is missing or not an image."""
+    digests = []
+    for path in paths:
+        pixels = read_image(Path(path), cv2.IMREAD_UNCHANGED)
+        if pixels is None:
+            raise InputError(f"{path}: not a readable image")
+        digest = hashlib.sha256(f"{pixels.dtype}{pixels.shape}".encode())
+        digest.update(np.ascontiguousarray(pixels).tobytes())
+        digests.append(digest.hexdigest())
+    return tuple(digests)

@@ -15,9 +15,10 @@ number): the same input writes the same bytes.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -49,7 +50,7 @@ def write_point_cloud(path: Path, cloud: o3d.geometry.PointCloud) -> None:
     if cloud.has_colors():
         points.point.colors = o3d.core.Tensor(
             np.clip(np.rint(np.asarray(cloud.colors) * 255), 0, 255).astype(np.uint8))
-    with atomic_path(Path(path)) as tmp, stderr_silenced():
+    with atomic_path(Path(path)) as tmp, _open3d_quiet():
         if not o3d.t.io.write_point_cloud(str(tmp), points, write_ascii=False, compressed=False):
             raise OSError("Open3D could not write the point cloud")
         check_ply_complete(tmp)
@@ -57,7 +58,7 @@ def write_point_cloud(path: Path, cloud: o3d.geometry.PointCloud) -> None:
 
 def write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
     """A binary PLY triangle mesh."""
-    with atomic_path(Path(path)) as tmp, stderr_silenced():
+    with atomic_path(Path(path)) as tmp, _open3d_quiet():
         if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False, compressed=False):
             raise OSError("Open3D could not write the mesh")
         check_ply_complete(tmp)
@@ -66,12 +67,20 @@ def write_mesh(path: Path, mesh: o3d.geometry.TriangleMesh) -> None:
 def write_pose_graph(path: Path, pose_graph: o3d.pipelines.registration.PoseGraph) -> None:
     """The Open3D pose graph JSON (nodes: T_world_from_view; edges: T_target_from_source);
     `align` writes node k for view k (graph.view_indexed_graph)."""
-    with atomic_path(Path(path)) as tmp, stderr_silenced():
+    with atomic_path(Path(path)) as tmp, _open3d_quiet():
         o3d.io.write_pose_graph(str(tmp), _rounded_graph(pose_graph))  # returns None, success or not
         try:
             json.loads(tmp.read_bytes())
         except ValueError:
             raise OSError("Open3D wrote an incomplete pose graph (is the disk full?)") from None
+
+
+@contextlib.contextmanager
+def _open3d_quiet() -> Iterator[None]:
+    """Open3D's messages (stdout) and its PLY library's (stderr) off while it writes: a
+    failed write is reported once, as the OutputError that names the file."""
+    with stderr_silenced(), o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        yield
 
 
 _PLY_TYPE_BYTES = {"char": 1, "uchar": 1, "int8": 1, "uint8": 1, "short": 2, "ushort": 2,
@@ -107,12 +116,15 @@ def _ply_expected_size(path: Path) -> tuple[int, int | None]:
         return header_bytes, None
     total, count = 0, 0
     for w in words:
-        if w[:1] == ["element"]:
-            count = int(w[2])
-        elif w[:2] == ["property", "list"]:
-            total += count * (_PLY_TYPE_BYTES[w[2]] + 3 * _PLY_TYPE_BYTES[w[3]])
-        elif w[:1] == ["property"]:
-            total += count * _PLY_TYPE_BYTES[w[1]]
+        try:
+            if w[:1] == ["element"]:
+                count = int(w[2])
+            elif w[:2] == ["property", "list"]:
+                total += count * (_PLY_TYPE_BYTES[w[2]] + 3 * _PLY_TYPE_BYTES[w[3]])
+            elif w[:1] == ["property"]:
+                total += count * _PLY_TYPE_BYTES[w[1]]
+        except (IndexError, KeyError, ValueError):
+            raise OSError(f"the PLY's header line {' '.join(w)!r} is not one it can be checked by") from None
     return header_bytes, total
 
 

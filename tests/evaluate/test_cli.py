@@ -214,7 +214,7 @@ def test_a_poses_report_from_align_is_scored_without_aligning_again(turntable, t
     shutil.copy(turntable / "depth2.png", other / "depth1.png")
     result = run(other, "--gt", "--poses", tmp_path / "poses.json")
     assert result.exit_code == 0, result.output
-    assert (f"poses.json: made from other scans than {other} (the depth files of views 1 differ"
+    assert (f"poses.json: made from other scans (the depth of {other / 'depth1.png'} differs"
             in " ".join(result.output.split()))
     for args, message in (((turntable, "--gt", "--poses", tmp_path / "poses.json", "--weights", tiny_weights),
                            "--weights, --methods and --limit do not apply"),
@@ -303,3 +303,22 @@ def test_a_sequence_of_one_view_is_named(turntable, tmp_path):
     result = run(one, "--gt")
     assert result.exit_code == 2, result.output
     assert f"{one}: holds 1 view(s); at least 2 are needed" in " ".join(result.output.split())
+
+
+def test_a_full_disk_while_writing_the_plot_leaves_no_report(turntable, tmp_path, monkeypatch):
+    import errno
+
+    import scanalign.evaluate.run as run_module
+    from scanalign.io.atomic import atomic_path
+
+    def full(panels, path, thresholds):
+        with atomic_path(path):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(run_module, "plot_recall", full)
+    result = run(turntable, "--gt", "--pose", "none", "--json", tmp_path / "e.json",
+                 "--markdown", tmp_path / "e.md", "--plot", tmp_path / "e.png")
+    assert result.exit_code == 2, result.output
+    printed = " ".join(result.output.split())
+    assert f"{tmp_path / 'e.png'}: could not be written: No space left on device" in printed
+    assert "Traceback" not in result.output and list(tmp_path.iterdir()) == []

@@ -108,6 +108,7 @@ def test_a_poses_report_scores_as_the_alignment_that_wrote_it(turntable, tiny_we
     result = _align_report(turntable, tiny_weights, tmp_path / "poses.json")
     direct = measure_alignment(read_sequence(turntable), result, "network", seed=0)
     scored = evaluate_poses(turntable, tmp_path / "poses.json")
+    assert scored.warnings == ()  # a report that records no depth checksums is not doubted
     assert scored.aligned_views == direct.aligned_views and scored.loop_closed == direct.loop_closed
     assert scored.trajectory.rotation_rmse_deg == pytest.approx(direct.trajectory.rotation_rmse_deg, abs=1e-6)
     assert scored.surface.median_pct == pytest.approx(direct.surface.median_pct, rel=1e-3)

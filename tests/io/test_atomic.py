@@ -23,7 +23,7 @@ def test_a_failed_write_names_the_file_and_leaves_nothing(tmp_path):
 
 
 def test_a_folder_that_cannot_hold_a_file_is_an_output_error(tmp_path):
-    with pytest.raises(OutputError, match="cannot be written"):
+    with pytest.raises(OutputError, match="missing/out.json: could not be written"):
         write_bytes(tmp_path / "missing" / "out.json", b"{}")
 
 
@@ -56,3 +56,22 @@ def test_an_inner_block_lands_with_the_outer_one(tmp_path):
                 write_bytes(tmp_path / "a.json", b"a")
             raise RuntimeError("later")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupted_block_leaves_no_temporary(tmp_path):
+    with pytest.raises(KeyboardInterrupt):
+        with all_or_nothing():
+            write_bytes(tmp_path / "a.json", b"a")
+            raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_rename_that_fails_deletes_the_temporaries_after_it(tmp_path):
+    (tmp_path / "b.md").mkdir()  # a folder in the way: its rename fails
+    with pytest.raises(OutputError, match="b.md: could not be written"):
+        with all_or_nothing():
+            write_bytes(tmp_path / "a.json", b"a")
+            write_bytes(tmp_path / "b.md", b"b")
+            write_bytes(tmp_path / "c.png", b"c")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.md"]
+    assert (tmp_path / "b.md").is_dir()

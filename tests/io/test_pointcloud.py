@@ -95,8 +95,12 @@ class TestIncompleteWrites:
         assert len(o3d.io.read_triangle_mesh(str(tmp_path / "m.ply")).triangles) == len(mesh.triangles)
 
     @pytest.mark.parametrize("cut", [1, 700, 5000])
-    def test_a_cut_short_ply_is_refused(self, tmp_path, cut):
-        write_point_cloud(tmp_path / "c.ply", self._cloud())
+    @pytest.mark.parametrize("kind", ["cloud", "mesh"])
+    def test_a_cut_short_ply_is_refused(self, tmp_path, cut, kind):
+        if kind == "cloud":
+            write_point_cloud(tmp_path / "c.ply", self._cloud())
+        else:
+            write_mesh(tmp_path / "c.ply", o3d.geometry.TriangleMesh.create_sphere(resolution=8))
         data = (tmp_path / "c.ply").read_bytes()
         (tmp_path / "cut.ply").write_bytes(data[:-cut])
         with pytest.raises(OSError, match="is the disk full"):
