@@ -75,8 +75,8 @@ def handle_errors(command: Callable) -> Callable:
             return command(*args, **kwargs)
         except ScanalignError as err:
             fail(str(err))
-        except KeyboardInterrupt:
-            err_console.print("interrupted")
+        except KeyboardInterrupt as err:
+            err_console.print(str(err) or "interrupted")
             sys.exit(130)
 
     return wrapper

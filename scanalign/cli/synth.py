@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -65,14 +66,23 @@ def synth_command(
 
     width, height = parse_size(size)
     realism = _realism(Realism, depth_noise, grazing, dropout)
+    pair_options = {"--count": count != 1000, "--workers": workers != 2, "--shard": shard != "0/1",
+                    "--resume": resume, "--min-angle": min_angle != 10.0,
+                    "--max-angle": max_angle != 60.0, "--turntable": turntable != 0.5,
+                    "--extra-objects": extra_objects != 0}
+    sequence_options = {"--step": step != 45.0, "--object": object_name is not None}
     if sequence is not None:
         if sensor_fraction != 1.0:
             raise InputError("--sensor-fraction is for pair datasets: every view of a "
                              "--sequence gets the sensor faults")
+        _refuse_unused(pair_options, "pair datasets, not --sequence")
         spec = choose_object(split_objects(split or "test", meshes, library), object_name, seed)
-        render_sequence(out, sequence, step, spec, light, (width, height), seed, realism)
+        with make_progress() as progress:
+            render_sequence(out, sequence, step, spec, light, (width, height), seed, realism,
+                            ProgressCallback(progress))
         console.print(f"rendered {sequence} views of {spec.name} into {out}")
         return
+    _refuse_unused(sequence_options, "--sequence")
     split = split or "train"
     options = PairOptions(width=width, height=height, min_angle=min_angle, max_angle=max_angle,
                           turntable=turntable, light=light)
@@ -83,7 +93,16 @@ def synth_command(
     console.print(f"rendered {rendered} scenes into {out / split}")
 
 
+def _refuse_unused(given: dict[str, bool], what: str) -> None:
+    """InputError naming the first option given (changed from its default) that this
+    kind of render does not use: silently ignored, it would pass for applied."""
+    unused = [option for option, changed in given.items() if changed]
+    if unused:
+        raise InputError(f"{unused[0]} is for {what}")
+
+
 def _realism(cls, depth_noise: float, grazing: float, dropout: float):
-    if depth_noise < 0 or not 0 < grazing <= 90 or not 0 <= dropout < 1:
+    # Written as "within range" so that NaN, which fails every comparison, is refused too.
+    if not (0 <= depth_noise < math.inf) or not 0 < grazing <= 90 or not 0 <= dropout < 1:
         raise InputError("need --depth-noise >= 0, 0 < --grazing <= 90, 0 <= --dropout < 1")
     return cls(depth_noise=depth_noise, grazing_deg=grazing, dropout=dropout)

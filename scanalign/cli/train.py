@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -64,7 +65,9 @@ def train_command(
 
     if steps <= 0 or batch_size <= 0:
         raise InputError("--steps and --batch-size must be positive")
-    if curriculum_start < 0 or not 0 <= curriculum_fraction <= 1 or not 0 <= detach_fraction <= 1:
+    # Written as "within range" so that NaN, which fails every comparison, is refused too.
+    if (not 0 <= curriculum_start < math.inf or not 0 <= curriculum_fraction <= 1
+            or not 0 <= detach_fraction <= 1):
         raise InputError("--curriculum-start must be >= 0, the fractions in [0, 1]")
     if not 0 <= reprojected_fraction <= 1:
         raise InputError(f"--reprojected-fraction {reprojected_fraction}: must be in [0, 1]")
@@ -76,9 +79,11 @@ def train_command(
     if min(width, height) < stride:
         raise InputError(f"--size {size}: the network needs at least {stride} pixels each way "
                          f"(its coarsest level is 1/{stride} of the image)")
+    _check_run_folder(out, data)
     if not (data / "train").is_dir():
-        if not render:
-            raise InputError(f"{data / 'train'}: no training data (drop --no-render to render it)")
+        _check_renderable(data, render)
+        console.print(f"{data}: no dataset there; rendering the default one: "
+                      f"{RENDER_TRAIN_PAIRS} training and {RENDER_TEST_PAIRS} test pairs at {width}x{height}")
         _render_default_dataset(data, width, height, seed)
     cfg = TrainConfig(data=data, out=out, size=(width, height), batch_size=batch_size, steps=steps,
                       lr=lr, seed=seed, val_every=val_every, val_pairs=val_pairs,
@@ -101,8 +106,6 @@ def _check_options(*, lr: float, val_every: int, val_pairs: int, train_pairs: in
                    checkpoint_minutes: float, workers: int, threads: int, device: str,
                    out: Path) -> None:
     """InputError for the first option value training cannot use."""
-    import math
-
     import torch
 
     from scanalign.errors import InputError
@@ -125,6 +128,35 @@ def _check_options(*, lr: float, val_every: int, val_pairs: int, train_pairs: in
         raise InputError(f"--device {device}: this torch build sees no CUDA device")
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: is a file, not a run folder")
+
+
+def _check_run_folder(out: Path, data: Path) -> None:
+    """InputError when the run folder is the dataset or inside it: checkpoints and logs
+    would be written among the scenes."""
+    from scanalign.errors import InputError
+
+    run, dataset = out.resolve(), data.resolve()
+    if run == dataset or dataset in run.parents:
+        raise InputError(f"--out {out}: inside the dataset {data}; give the run a folder of its own")
+
+
+def _check_renderable(data: Path, render: bool) -> None:
+    """InputError when `data` has no train/ split and the default dataset cannot (or
+    may not) be rendered into it, saying what the folder is instead."""
+    from scanalign.errors import InputError
+
+    if data.exists() and not data.is_dir():
+        raise InputError(f"{data}: is a file, not a dataset folder")
+    if data.name in ("train", "test") and (data.parent / "dataset.json").is_file():
+        raise InputError(f"{data}: is a split of a dataset; give --data {data.parent}")
+    if (data / "dataset.json").is_file():
+        raise InputError(f"{data}: its dataset.json has no train/ split (render it with "
+                         f"scanalign synth {data} --split train)")
+    if data.is_dir() and any(data.iterdir()):
+        raise InputError(f"{data}: holds no train/ split: not a pair dataset of scanalign synth")
+    if not render:
+        raise InputError(f"{data / 'train'}: no training data (drop --no-render to render the "
+                         f"default dataset into {data})")
 
 
 def _render_default_dataset(data: Path, width: int, height: int, seed: int) -> None:

@@ -98,6 +98,16 @@ def remove_torn_writes(target: Path) -> None:
         torn.unlink(missing_ok=True)
 
 
+def make_folder(folder: Path) -> None:
+    """Create `folder` and its parents (an existing one is fine); an OSError (a parent
+    that is a file, no permission) becomes an OutputError naming the folder."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{folder}: could not be created: {err.strerror or err}") from err
+
+
 def write_bytes(target: Path, data: bytes) -> None:
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)

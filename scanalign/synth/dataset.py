@@ -16,7 +16,7 @@ import numpy as np
 
 from scanalign.errors import InputError
 from scanalign.geometry.raycast import MeshCaster
-from scanalign.io.atomic import write_json
+from scanalign.io.atomic import make_folder, write_json
 from scanalign.io.pairs import write_pair
 from scanalign.synth.backgrounds import NUM_BACKGROUNDS
 from scanalign.synth.objects import ObjectSpec, build_mesh, library_objects, user_objects
@@ -124,14 +124,16 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
         realism, sensor_fraction = Realism(), 1.0
     objects = split_objects(split, meshes, library, extra_objects)
     folder = out / split
-    claim_folder(out, split, manifest_entry(split, count, options, seed, objects, realism,
-                                            sensor_fraction))
-    folder.mkdir(parents=True, exist_ok=True)
+    # Every check before the first write: a refused run leaves the folder as it was.
+    manifest = claimed_manifest(out, split, manifest_entry(split, count, options, seed, objects,
+                                                           realism, sensor_fraction))
     indices = list(shard_range(count, shard))
     todo = [i for i in indices if not (folder / scene_name(i)).is_dir()]
     if len(todo) < len(indices) and not resume:
         raise InputError(f"{folder}: holds {len(indices) - len(todo)} finished scenes of this "
                          "run; pass --resume to skip them, or use another folder")
+    make_folder(folder)
+    write_json(out / "dataset.json", manifest)
     job = Job(str(folder), split, seed, objects, options, realism, sensor_fraction,
               1 if workers > 1 else 0)
     _run(job, todo, workers, progress)
@@ -220,8 +222,8 @@ def manifest_entry(split: str, count: int, options: PairOptions, seed: int,
     }
 
 
-def claim_folder(out: Path, split: str, entry: dict) -> None:
-    """Create or extend OUT/dataset.json with this split's entry.
+def claimed_manifest(out: Path, split: str, entry: dict) -> dict:
+    """OUT/dataset.json (or a new manifest) with this split's entry; nothing is written.
 
     Refuses a folder that holds anything but a synth dataset, and a split that was
     rendered with other settings (its scenes would not belong together). The recorded
@@ -245,8 +247,7 @@ def claim_folder(out: Path, split: str, entry: dict) -> None:
     entry = {**entry, "count": max(entry["count"], old["count"] if old else 0)}
     manifest["splits"][split] = entry
     manifest["objects"][split] = entry["objects"]
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(manifest_path, manifest)
+    return manifest
 
 
 def _read_manifest(path: Path) -> dict:

@@ -40,6 +40,8 @@ class PairOptions:
         if not 0 <= self.min_angle <= self.max_angle <= 180:
             raise InputError(f"angle range {self.min_angle}..{self.max_angle} must satisfy "
                              "0 <= min <= max <= 180 degrees")
+        if not 0 <= self.turntable <= 1:
+            raise InputError(f"turntable axis probability {self.turntable}: must be in [0, 1]")
 
 
 @dataclass(frozen=True)

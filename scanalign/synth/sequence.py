@@ -14,9 +14,9 @@ import numpy as np
 from scanalign.errors import InputError
 from scanalign.geometry.raycast import MeshCaster
 from scanalign.geometry.transforms import axis_angle_to_matrix, look_at, random_rotation
-from scanalign.io.atomic import atomic_path, write_json
+from scanalign.io.atomic import atomic_path, make_folder, write_json
 from scanalign.io.views import write_view
-from scanalign.synth.dataset import GENERATOR, GENERATOR_VERSION
+from scanalign.synth.dataset import GENERATOR, GENERATOR_VERSION, Progress
 from scanalign.synth.noise import random_unit_vectors
 from scanalign.synth.objects import (
     OBJECT_RADIUS,
@@ -59,7 +59,7 @@ def sample_rig(rng: np.random.Generator, width: int, height: int) -> TurntableRi
 def render_sequence(out: Path, n_views: int = 8, step_deg: float = 45.0,
                     obj: ObjectSpec | str | int = 0, light: str = "inconsistent",
                     size: tuple[int, int] = (320, 256), seed: int = 0,
-                    realism: Realism = Realism()) -> Path:
+                    realism: Realism = Realism(), progress: Progress | None = None) -> Path:
     """Render a turntable sequence into the folder `out` (which must not hold anything).
 
     obj: a spec, a library object's name, or an index into the test objects.
@@ -77,31 +77,39 @@ def render_sequence(out: Path, n_views: int = 8, step_deg: float = 45.0,
     appearance, background = random_appearance(rng)
     vertices, faces = build_mesh(spec)
     caster = MeshCaster(vertices, faces)
+    make_folder(out.parent)
     partial = out.parent / f".{out.name}.partial"
     if partial.exists():
         shutil.rmtree(partial)
-    partial.mkdir(parents=True)
-    for k in range(n_views):
-        turn = axis_angle_to_matrix(UP, np.radians(k * step_deg))  # table at view k
-        camera = Camera(rig.camera.K, rig.camera.R @ turn, rig.camera.t, *size)
-        light_k = turn.T @ rig.light if light == "inconsistent" else rig.light
-        # the backdrop stands still with the camera, not with the turning object
-        backdrop = dataclasses.replace(appearance.background,
-                                       rotation=appearance.background.rotation @ turn)
-        view = render_view(caster, rig.R_world_from_object, camera, light_k,
-                           dataclasses.replace(appearance, background=backdrop), rng,
-                           realism).view
-        write_view(partial, k, view)
-    _write_mesh(partial / "object.ply", vertices @ rig.R_world_from_object.T, faces)
-    write_json(partial / "sequence.json", {
-        "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "object": spec.name,
-        "views": n_views, "step_deg": step_deg, "axis": UP.tolist(), "light": light,
-        "size": list(size), "seed": seed, "background": background,
-        "albedo": appearance.albedo.kind, "realism": realism.__dict__,
-    })
-    if out.exists():
-        out.rmdir()  # empty, checked above
-    os.replace(partial, out)
+    partial.mkdir()
+    report = progress or (lambda *args: None)
+    try:
+        for k in range(n_views):
+            report("render", k, n_views, f"view {k}")
+            turn = axis_angle_to_matrix(UP, np.radians(k * step_deg))  # table at view k
+            camera = Camera(rig.camera.K, rig.camera.R @ turn, rig.camera.t, *size)
+            light_k = turn.T @ rig.light if light == "inconsistent" else rig.light
+            # the backdrop stands still with the camera, not with the turning object
+            backdrop = dataclasses.replace(appearance.background,
+                                           rotation=appearance.background.rotation @ turn)
+            view = render_view(caster, rig.R_world_from_object, camera, light_k,
+                               dataclasses.replace(appearance, background=backdrop), rng,
+                               realism).view
+            write_view(partial, k, view)
+        report("render", n_views, n_views, "mesh")
+        _write_mesh(partial / "object.ply", vertices @ rig.R_world_from_object.T, faces)
+        write_json(partial / "sequence.json", {
+            "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "object": spec.name,
+            "views": n_views, "step_deg": step_deg, "axis": UP.tolist(), "light": light,
+            "size": list(size), "seed": seed, "background": background,
+            "albedo": appearance.albedo.kind, "realism": realism.__dict__,
+        })
+        if out.exists():
+            out.rmdir()  # empty, checked above
+        os.replace(partial, out)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)  # interrupted or failed: leave nothing
+        raise
     return out
 
 

@@ -33,11 +33,29 @@ def save_checkpoint(folder: Path, model, optimizer, scheduler, step: int,
     return path
 
 
-def load_checkpoint(folder: Path) -> dict:
+CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "scheduler": dict, "torch_rng": torch.Tensor,
+                   "step": int}
+
+
+def require_checkpoint(folder: Path) -> Path:
+    """The checkpoint's path, or InputError: the folder holds none."""
     path = Path(folder) / CHECKPOINT_FILE
     if not path.is_file():
         raise InputError(f"{path}: no checkpoint to resume from (start without --resume)")
+    return path
+
+
+def load_checkpoint(folder: Path) -> dict:
+    """The state `save_checkpoint` wrote; InputError naming the file when it is missing,
+    unreadable, or lacks a part a resume needs."""
+    path = require_checkpoint(folder)
     try:
-        return torch.load(path, weights_only=True, map_location="cpu")
+        state = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # torch raises many kinds for a damaged file
         raise InputError(f"{path}: not a readable checkpoint ({err.__class__.__name__})") from None
+    if not isinstance(state, dict):
+        raise InputError(f"{path}: not a checkpoint of scanalign train")
+    for key, kind in CHECKPOINT_KEYS.items():
+        if not isinstance(state.get(key), kind):
+            raise InputError(f"{path}: not a whole checkpoint (its {key} is missing or damaged)")
+    return state

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import hashlib
 import json
 import math
+import os
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -16,19 +21,25 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 
 from scanalign.errors import InputError
-from scanalign.io.atomic import remove_torn_writes, write_bytes, write_json
+from scanalign.io.atomic import make_folder, remove_torn_writes, write_bytes, write_json
 from scanalign.io.files import read_json, read_text
 from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.flow2pose import Flow2PoseNet
 from scanalign.net.losses import LossWeights, flow2pose_loss
 from scanalign.net.weights import load_weights, read_config, save_weights, weights_sha256
-from scanalign.train.checkpoint import CHECKPOINT_FILE, load_checkpoint, save_checkpoint
+from scanalign.train.checkpoint import (
+    CHECKPOINT_FILE,
+    load_checkpoint,
+    require_checkpoint,
+    save_checkpoint,
+)
 from scanalign.train.data import PairDataset, network_inputs
 from scanalign.train.distributed import DistContext, all_reduce_mean, setup, teardown
 from scanalign.train.sampler import StepBatchSampler
 from scanalign.train.validate import loss_target, validate
 
 LOG_FILE = "metrics.jsonl"
+CONFIG_FILE = "config.json"
 BEST_WEIGHTS = "best.safetensors"
 LAST_WEIGHTS = "last.safetensors"
 
@@ -141,14 +152,14 @@ class Trainer:
             self.optimizer, lambda s: learning_rate_factor(s, cfg))
         self.step = 0
         self.best_score = math.inf
-        cfg.out.mkdir(parents=True, exist_ok=True)
+        self.started: dict = {}
+        _check_out_folder(cfg)
+        make_folder(cfg.out)
         if self.ctx.is_main:  # a killed run's half-written files (a checkpoint's: tens of MB)
-            for name in (CHECKPOINT_FILE, BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE, "config.json"):
+            for name in (CHECKPOINT_FILE, BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE, CONFIG_FILE):
                 remove_torn_writes(cfg.out / name)
         if cfg.resume:
             self._resume()
-        elif (cfg.out / CHECKPOINT_FILE).exists():
-            raise InputError(f"{cfg.out}: holds a previous run; pass --resume or another --out")
         elif self.ctx.is_main:
             # A run that stopped before its first checkpoint left nothing to resume: its
             # log would mix with this run's, and its weights pass for this run's.
@@ -159,16 +170,21 @@ class Trainer:
             self.net = DistributedDataParallel(self.model)
 
     def _resume(self) -> None:
-        config = self.cfg.out / "config.json"
+        config = self.cfg.out / CONFIG_FILE
         started = read_json(config) if config.is_file() else {}
         started = started if isinstance(started, dict) else {}
         _check_same_run(self.cfg, started, config)
+        _check_same_start(self.cfg, started, config)
+        self.started = started
         state = load_checkpoint(self.cfg.out)
         try:
             self.model.load_state_dict(state["model"])
             self.optimizer.load_state_dict(state["optimizer"])
         except (RuntimeError, ValueError) as err:
-            raise InputError(f"{self.cfg.out}: checkpoint does not match the model ({err})") from None
+            # torch's message lists every mismatched tensor, a line each: keep the first.
+            first = next((line.strip() for line in str(err).splitlines()[1:] if line.strip()), str(err))
+            raise InputError(f"{self.cfg.out / CHECKPOINT_FILE}: does not match the model "
+                             f"({first})") from None
         self.scheduler.load_state_dict(state["scheduler"])
         torch.set_rng_state(state["torch_rng"])
         self.step = int(state["step"])
@@ -195,19 +211,37 @@ class Trainer:
     def run(self) -> None:
         if self.ctx.is_main:
             # init_sha256 names the weights a fine-tuning run started from, should the
-            # file at `init` be replaced later (the card follows it).
-            write_json(self.cfg.out / "config.json",
-                       {**self.cfg.to_json(), "init_sha256": self.init_sha256})
+            # file at `init` be replaced later (the card follows it); a resumed run keeps
+            # the record of what it started from.
+            write_json(self.cfg.out / CONFIG_FILE,
+                       {**self.cfg.to_json(), "init_sha256": self.init_sha256,
+                        "data_manifest_sha256": _manifest_sha256(self.cfg.data),
+                        **{key: self.started[key] for key in START_DEFINING if key in self.started}})
+        with _whole_steps() as guard:
+            try:
+                self._train(guard)
+            except KeyboardInterrupt:
+                if guard.torn:
+                    raise  # the last checkpoint stands
+                self._save()  # the model, optimizer and step of the last whole step
+                raise TrainingInterrupted(f"interrupted at step {self.step}; the checkpoint in "
+                                          f"{self.cfg.out} holds it: continue with --resume") from None
+        teardown()
+
+    def _train(self, guard: _StepGuard) -> None:
         last_save = time.monotonic()
         started, first_step = time.monotonic(), self.step
+        if self._validation_missed():
+            self._validate()
         self.model.train()
         for batch in _one_line_errors(self._loader()):
             lr = self.optimizer.param_groups[0]["lr"]  # what this step uses
-            terms = self._train_step(batch)
-            self.step += 1
-            if self.ctx.is_main and (self.step % self.cfg.log_every == 0 or self.step == 1):
-                self._log({"step": self.step, "lr": lr,
-                           "elapsed_s": round(time.monotonic() - started, 1), **terms})
+            with guard.step():  # the step's log record belongs to the whole step
+                terms = self._train_step(batch)
+                self.step += 1
+                if self.ctx.is_main and (self.step % self.cfg.log_every == 0 or self.step == 1):
+                    self._log({"step": self.step, "lr": lr,
+                               "elapsed_s": round(time.monotonic() - started, 1), **terms})
             self.progress("train", self.step, self.cfg.steps, f"loss {terms['total']:.3f}")
             if self.val_set is not None and self.step % self.cfg.val_every == 0:
                 self._validate()
@@ -218,7 +252,15 @@ class Trainer:
         if self.val_set is not None and self.step % self.cfg.val_every and self.step > first_step:
             self._validate()
         self._save()
-        teardown()
+
+    def _validation_missed(self) -> bool:
+        """Whether the run was interrupted after a step that validates but before its
+        validation was logged (that step's weights might be the best)."""
+        log = self.cfg.out / LOG_FILE
+        if self.val_set is None or self.step == 0 or self.step % self.cfg.val_every:
+            return False
+        return not (log.is_file() and any(r["step"] == self.step and "validation" in r
+                                          for r in log_records(log)))
 
     def _train_step(self, batch: dict) -> dict[str, float]:
         device = self.ctx.device
@@ -237,14 +279,16 @@ class Trainer:
     def _validate(self) -> None:
         if not self.ctx.is_main:
             return
-        metrics = validate(self.model, self.val_set, self.cfg.batch_size, self.ctx.device)
+        metrics = validate(self.model, self.val_set, self.cfg.batch_size, self.ctx.device,
+                           lambda done, total: self.progress("validate", done, total,
+                                                             f"step {self.step}"))
         self.model.train()
         self._log({"step": self.step, "validation": metrics})
         score = metrics["ae_3step"]
         if score < self.best_score:
-            self.best_score = score
             save_weights(self.model, self.cfg.out / BEST_WEIGHTS,
                          {**self._weights_info(), "validation": json.dumps(metrics)})
+            self.best_score = score  # after the file: an interrupt between keeps them agreed
 
     def _save(self) -> None:
         if not self.ctx.is_main:
@@ -261,6 +305,56 @@ class Trainer:
     def _log(self, record: dict) -> None:
         with open(self.cfg.out / LOG_FILE, "a") as log:
             log.write(json.dumps(record) + "\n")
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during training, after the checkpoint of the last whole step was saved."""
+
+
+class _StepGuard:
+    """Holds Ctrl-C (SIGINT) back while a training step runs, so that an interrupt never
+    leaves an optimizer step half done (parameters of no step) to be checkpointed: the
+    interrupt is raised when the step ends. A second Ctrl-C within the step interrupts
+    at once, as usual. Outside a step, Ctrl-C interrupts at once."""
+
+    def __init__(self, previous):
+        self.previous, self.in_step, self.pending = previous, False, False
+        self.torn = False  # a second Ctrl-C cut a step short: nothing to checkpoint
+
+    def handler(self, signum, frame) -> None:
+        if not self.in_step:
+            raise KeyboardInterrupt
+        self.pending = True
+        signal.signal(signal.SIGINT, self.previous)
+
+    @contextlib.contextmanager
+    def step(self) -> Iterator[None]:
+        self.in_step = True
+        try:
+            yield
+        except KeyboardInterrupt:
+            self.torn = True
+            raise
+        finally:
+            self.in_step = False
+        if self.pending:
+            raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _whole_steps() -> Iterator[_StepGuard]:
+    """A _StepGuard installed as the SIGINT handler for the block (signal handlers live
+    in the main thread only: elsewhere the guard holds nothing back)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield _StepGuard(None)
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    guard = _StepGuard(previous)
+    signal.signal(signal.SIGINT, guard.handler)
+    try:
+        yield guard
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 RUN_DEFINING = ("size", "batch_size", "lr", "warmup_steps", "weight_decay", "detach_fraction",
@@ -280,6 +374,60 @@ def _check_same_run(cfg: TrainConfig, started: dict, config: Path) -> None:
         if key in started and _jsonable(started[key]) != _jsonable(now[key]):
             raise InputError(f"{config}: the run was started with {key} {started[key]!r}; --resume "
                              f"with {now[key]!r} cannot continue it (give its options, or another --out)")
+
+
+START_DEFINING = ("init", "init_sha256", "data_manifest_sha256")
+"""What a run started from, kept in its config.json when it is resumed."""
+
+
+def _check_same_start(cfg: TrainConfig, started: dict, config: Path) -> None:
+    """InputError when --resume names another dataset (by its manifest's sha256) or
+    other --init weights than the run at cfg.out started with: the checkpoint would go
+    on with other data, or the record would name weights it never started from. --init
+    may be left out on resume (the checkpoint holds the weights)."""
+    theirs, ours = started.get("data_manifest_sha256"), _manifest_sha256(cfg.data)
+    if theirs is not None and ours != theirs:
+        raise InputError(f"{cfg.data}: not the dataset the run in {cfg.out} started on (its "
+                         f"dataset.json differs); give that --data, or another --out")
+    if cfg.init is None or "init" not in started:
+        return
+    if started["init"] is None:
+        raise InputError(f"{config}: the run started from a random initialisation; --resume "
+                         f"with --init {cfg.init} cannot continue it (drop --init)")
+    if Path(started["init"]) != Path(cfg.init):
+        raise InputError(f"{config}: the run started from --init {started['init']}; --resume "
+                         f"with --init {cfg.init} cannot continue it (drop --init)")
+
+
+def _check_out_folder(cfg: TrainConfig) -> None:
+    """InputError for a run folder this run cannot use: it holds a run and --resume was
+    not given, it holds weights or a log of no run started there (they would be
+    deleted), or the --init weights lie where this run writes its own."""
+    out = cfg.out
+    if cfg.resume:
+        require_checkpoint(out)  # before anything is created: no empty folder left behind
+        return
+    if (out / CHECKPOINT_FILE).exists():
+        raise InputError(f"{out}: holds a previous run; pass --resume or another --out")
+    if cfg.init is not None and any(_same_file(cfg.init, out / name)
+                                    for name in (BEST_WEIGHTS, LAST_WEIGHTS)):
+        raise InputError(f"{cfg.init}: the --init weights are in --out, where this run writes "
+                         "its own; copy them elsewhere or use another --out")
+    if not (out / CONFIG_FILE).is_file():
+        found = [name for name in (BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE) if (out / name).exists()]
+        if found:
+            raise InputError(f"{out / found[0]}: not written by a run started in {out}; "
+                             "use another --out")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    return Path(a).exists() and Path(b).exists() and os.path.samefile(a, b)
+
+
+def _manifest_sha256(data: Path) -> str | None:
+    """sha256 of the dataset's dataset.json (None: it has none)."""
+    manifest = Path(data) / "dataset.json"
+    return hashlib.sha256(manifest.read_bytes()).hexdigest() if manifest.is_file() else None
 
 
 def _check_init_config(cfg: TrainConfig) -> None:

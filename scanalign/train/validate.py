@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch.utils.data import DataLoader
 
@@ -24,11 +26,15 @@ def loss_target(batch: dict[str, torch.Tensor]) -> LossTarget:
 
 
 @torch.no_grad()
-def validate(model, dataset, batch_size: int, device: torch.device) -> dict[str, float]:
-    """Means over the dataset: epe, and ae_/rot_/trans_ for each pose method."""
+def validate(model, dataset, batch_size: int, device: torch.device,
+             progress: Callable[[int, int], None] | None = None) -> dict[str, float]:
+    """Means over the dataset: epe, and ae_/rot_/trans_ for each pose method.
+    progress(done, total) is called with the samples done after each batch."""
     model.eval()
     sums: dict[str, float] = {}
     counts: dict[str, int] = {}
+    report = progress or (lambda done, total: None)
+    done = 0
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
         batch = {key: value.to(device) for key, value in batch.items()}
         # backward_flow: Procrustes weighted as `align` weights it (forward-backward check).
@@ -45,4 +51,6 @@ def validate(model, dataset, batch_size: int, device: torch.device) -> dict[str,
             finite = values[torch.isfinite(values)]
             sums[key] = sums.get(key, 0.0) + float(finite.sum())
             counts[key] = counts.get(key, 0) + finite.numel()
+        done += len(per_sample["epe"])
+        report(done, len(dataset))
     return {key: round(value / max(counts[key], 1), 5) for key, value in sums.items()}

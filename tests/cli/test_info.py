@@ -54,8 +54,28 @@ def test_info_of_a_dataset_names_the_scene_it_shows(tmp_path):
     render_dataset(tmp_path, "test", 2, PairOptions(width=48, height=40), seed=0, workers=1)
     result = runner.invoke(app, ["info", str(tmp_path)], env={"COLUMNS": "300"})
     assert result.exit_code == 0, result.output
-    assert "test: 2 pair scenes" in result.output
+    assert "test: 2 pair scenes (light consistent, 48x40, 10-60 deg apart, seed 0)" in result.output
+    assert "generator: scanalign.synth version" in result.output and "warning" not in result.output
     assert f"the views below are the first scene's, {tmp_path / 'test' / '00000'}" in result.output
+
+
+def test_info_warns_of_a_dataset_rendered_in_part_or_empty(tmp_path):
+    from scanalign.synth.dataset import render_dataset
+    from scanalign.synth.sampling import PairOptions
+
+    render_dataset(tmp_path / "ds", "train", 3, PairOptions(width=48, height=40), seed=0, workers=1)
+    manifest = json.loads((tmp_path / "ds/dataset.json").read_text())
+    manifest["splits"]["train"]["count"] = 400  # as an interrupted synth of 400 leaves it
+    (tmp_path / "ds/dataset.json").write_text(json.dumps(manifest))
+    result = runner.invoke(app, ["info", str(tmp_path / "ds")], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "train: 3 of 400 pair scenes" in result.output
+    assert "3 of the 400 scenes its manifest records are rendered" in result.output
+    assert "valid depth pixels" not in result.output  # pair scenes are not aligned
+    (tmp_path / "empty" / "train").mkdir(parents=True)
+    result = runner.invoke(app, ["info", str(tmp_path / "empty")], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "holds no pair scenes" in result.output and "dataset.json: missing" in result.output
 
 
 def test_info_warns_of_a_damaged_mesh(tmp_path):
@@ -233,3 +253,22 @@ def test_a_corrupt_png_says_so_in_one_line_with_nothing_from_libpng(tmp_path, ca
     result = _info(folder)
     assert result.exit_code == 2 and "depth1.png: not a readable PNG" in result.output
     assert "libpng" not in capfd.readouterr().err
+
+
+def test_info_describes_a_weights_file_and_names_a_damaged_one(tmp_path):
+    from scanalign.net.flow2pose import Flow2PoseNet
+    from scanalign.net.weights import save_weights
+    from tests.train.conftest import TINY_FLOW, TINY_POSE
+
+    weights = tmp_path / "w.safetensors"
+    save_weights(Flow2PoseNet(TINY_FLOW, TINY_POSE), weights, {"step": "7", "size": "64x48"})
+    result = runner.invoke(app, ["info", str(weights)], env={"COLUMNS": "300"})
+    assert result.exit_code == 0, result.output
+    assert "Flow2PoseNet weights" in result.output
+    assert "network resolution: 64x48, training step: 7" in result.output and "sha256: " in result.output
+    weights.write_bytes(weights.read_bytes()[:100])
+    result = _info(weights)
+    assert result.exit_code == 2 and "w.safetensors: not a readable safetensors" in result.output
+    (tmp_path / "notes.txt").write_text("x")
+    result = _info(tmp_path / "notes.txt")
+    assert result.exit_code == 2 and "notes.txt: is a file; info reads" in result.output

@@ -47,6 +47,12 @@ def test_extra_objects_are_rendered_and_recorded(tmp_path):
     (["--dropout", "1.5"], "dropout"),
     (["--sensor-fraction", "-0.1"], "sensor fraction"),
     (["--sequence", "4", "--depth-noise", "0.01", "--sensor-fraction", "0.5"], "--sensor-fraction"),
+    (["--depth-noise", "nan"], "--depth-noise"),
+    (["--sequence", "3", "--depth-noise", "nan"], "--depth-noise"),
+    (["--step", "30"], "--step is for --sequence"),
+    (["--object", "rock-03"], "--object is for --sequence"),
+    (["--turntable", "2"], "turntable axis probability 2.0"),
+    (["--turntable", "nan"], "turntable axis probability nan"),
 ])
 def test_bad_options_exit_2(tmp_path, args, message):
     result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", *args])
@@ -65,3 +71,31 @@ def test_foreign_folder_and_bad_meshes_exit_2(tmp_path):
     result = runner.invoke(app, ["synth", str(tmp_path / "ds"), "--count", "1", "--meshes",
                                  str(meshes)])
     assert result.exit_code == 2 and "bad.stl" in result.output
+
+
+def test_a_refused_render_leaves_the_manifest_as_it_was(tmp_path):
+    args = ["synth", str(tmp_path / "ds"), "--count", "1", "--size", "32x24", "--workers", "1"]
+    assert runner.invoke(app, args).exit_code == 0
+    manifest = (tmp_path / "ds/dataset.json").read_bytes()
+    result = runner.invoke(app, [*args[:2], "--count", "5", *args[4:]])  # without --resume
+    assert result.exit_code == 2 and "pass --resume" in result.output, result.output
+    assert (tmp_path / "ds/dataset.json").read_bytes() == manifest
+
+
+@pytest.mark.parametrize("kind", [["--count", "1"], ["--sequence", "2"]])
+def test_an_output_under_a_file_is_one_line_naming_it(tmp_path, kind):
+    (tmp_path / "afile").write_text("notes")
+    out = tmp_path / "afile" / "ds"
+    result = runner.invoke(app, ["synth", str(out), "--size", "32x24", *kind])
+    assert result.exit_code == 2, result.output
+    assert "could not be created" in result.output and str(tmp_path / "afile") in result.output
+    assert len(result.output.strip().splitlines()) == 1 and (tmp_path / "afile").read_text() == "notes"
+
+
+@pytest.mark.parametrize("args", [["--min-angle", "5"], ["--resume"], ["--count", "3"],
+                                  ["--workers", "1"]])
+def test_a_sequence_refuses_the_options_of_pair_datasets(tmp_path, args):
+    result = runner.invoke(app, ["synth", str(tmp_path / "s"), "--sequence", "3", *args])
+    assert result.exit_code == 2, result.output
+    assert f"{args[0]} is for pair datasets, not --sequence" in result.output
+    assert not (tmp_path / "s").exists()

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from scanalign.cli.main import app
 from scanalign.errors import InputError
 from scanalign.geometry.transforms import relative_pose, rotation_angle_deg
-from scanalign.io.views import list_view_ids, read_view
+from scanalign.io.views import list_view_ids, read_view, write_view
 from scanalign.synth.sequence import render_sequence
 
 
@@ -68,3 +68,24 @@ def test_cli_sequence(tmp_path):
     result = CliRunner().invoke(app, ["synth", str(tmp_path / "t"), "--sequence", "3",
                                       "--object", "rock-00"])  # a train object, not in test
     assert result.exit_code == 2 and "rock-00" in result.output
+
+
+def test_an_interrupted_sequence_leaves_nothing(tmp_path, monkeypatch):
+    from scanalign.synth import sequence as module
+
+    def interrupted(folder, k, view):
+        if k == 1:
+            raise KeyboardInterrupt
+        write_view(folder, k, view)
+
+    monkeypatch.setattr(module, "write_view", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        render_sequence(tmp_path / "s", 3, 40.0, "rock-03", size=(32, 24))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_sequence_reports_its_views_as_it_renders(tmp_path):
+    seen = []
+    render_sequence(tmp_path / "s", 3, 40.0, "rock-03", size=(32, 24),
+                    progress=lambda stage, done, total, status: seen.append((done, total)))
+    assert seen[0] == (0, 3) and seen[-1] == (3, 3) and len(seen) == 4

@@ -127,11 +127,11 @@ def test_curriculum_starts_with_small_steps_and_widens_to_all(tmp_path):
 
 
 def test_train_cli_refuses_an_empty_dataset(tmp_path):
-    (tmp_path / "train").mkdir()
-    result = CliRunner().invoke(app, ["train", "--data", str(tmp_path), "--out",
+    (tmp_path / "data" / "train").mkdir(parents=True)
+    result = CliRunner().invoke(app, ["train", "--data", str(tmp_path / "data"), "--out",
                                       str(tmp_path / "run"), "--no-render"])
     assert result.exit_code == 2
-    assert "holds no pair scenes" in result.output and str(tmp_path / "train") in result.output
+    assert "holds no pair scenes" in result.output and str(tmp_path / "data" / "train") in result.output
 
 
 def test_train_cli_refuses_a_malformed_scene(tiny_dataset, tmp_path):
