@@ -76,7 +76,8 @@ def handle_errors(command: Callable) -> Callable:
         except ScanalignError as err:
             fail(str(err))
         except KeyboardInterrupt as err:
-            err_console.print(str(err) or "interrupted")
+            err_console.print(escape(str(err) or "interrupted"), highlight=False, soft_wrap=True,
+                              emoji=False)
             sys.exit(130)
 
     return wrapper

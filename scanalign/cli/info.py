@@ -3,6 +3,7 @@ file holds."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated
 
@@ -37,6 +38,9 @@ def info_command(
     would keep of each view."""
     isolation = parse_isolation(depth_range, remove_plane)
     if path.is_file() and path.suffix == ".safetensors":
+        if depth_scale is not None or isolation.active:
+            raise InputError(f"{path}: --depth-scale, --depth-range and --remove-plane apply to "
+                             "scans, and this is a weights file")
         _print_weights(path)
         return
     if path.is_file():
@@ -57,8 +61,6 @@ def info_command(
 def _print_weights(path: Path) -> None:
     """A weights file: loaded as `align` loads it (all its checks), then what it says of
     itself: network resolution, training step, validation, size and sha256."""
-    import json
-
     from scanalign.net.weights import load_weights, read_metadata, weights_sha256
 
     model = load_weights(path)
@@ -69,7 +71,11 @@ def _print_weights(path: Path) -> None:
                   f"training step: {metadata.get('step', 'not recorded')}, "
                   f"parameters: {parameters:,}", highlight=False)
     if "validation" in metadata:
-        validation = json.loads(metadata["validation"])
+        try:
+            validation = json.loads(metadata["validation"])
+        except json.JSONDecodeError:
+            raise InputError(f"{path}: its validation metadata is not JSON") from None
+        validation = validation if isinstance(validation, dict) else {}
         shown = ", ".join(f"{key} {validation[key]:g}" for key in
                           ("epe", "ae_3step", "rot_3step", "ae_procrustes", "rot_procrustes")
                           if isinstance(validation.get(key), (int, float)))
@@ -96,7 +102,8 @@ def _print_dataset(summary: PathSummary) -> None:
         console.print(f"  {split}: {scenes} pair scenes{_split_settings(entry)}", highlight=False)
         if isinstance(asked, int) and count < asked:
             warn(f"{summary.path / split}: {count} of the {asked} scenes its manifest records are "
-                 "rendered (an interrupted synth: continue it with --resume)", console)
+                 "rendered (a synth interrupted, or still running; an interrupted one continues "
+                 "with --resume)", console)
     if "generator" in summary.manifest:
         console.print(f"  generator: {summary.manifest['generator']} version "
                       f"{summary.manifest.get('generator_version', '?')}", highlight=False)

@@ -11,6 +11,12 @@ import typer
 from scanalign.cli.common import ProgressCallback, console, handle_errors, make_progress
 from scanalign.errors import InputError
 
+PAIR_OPTIONS = ("count", "workers", "shard", "resume", "min_angle", "max_angle", "turntable",
+                "extra_objects")
+"""Parameters of pair datasets that a --sequence does not use."""
+SEQUENCE_OPTIONS = ("step", "object_name")
+"""Parameters of --sequence that a pair dataset does not use."""
+
 
 def parse_size(size: str) -> tuple[int, int]:
     """'160x128' -> (160, 128)."""
@@ -25,6 +31,7 @@ def parse_size(size: str) -> tuple[int, int]:
 
 @handle_errors
 def synth_command(
+    ctx: typer.Context,
     out: Annotated[Path, typer.Argument(
         help="Dataset folder (gets <split>/00000 ...), or with --sequence the sequence folder.")],
     split: Annotated[str | None, typer.Option(
@@ -66,23 +73,23 @@ def synth_command(
 
     width, height = parse_size(size)
     realism = _realism(Realism, depth_noise, grazing, dropout)
-    pair_options = {"--count": count != 1000, "--workers": workers != 2, "--shard": shard != "0/1",
-                    "--resume": resume, "--min-angle": min_angle != 10.0,
-                    "--max-angle": max_angle != 60.0, "--turntable": turntable != 0.5,
-                    "--extra-objects": extra_objects != 0}
-    sequence_options = {"--step": step != 45.0, "--object": object_name is not None}
+    # By the source's name: typer ships its own copy of click, whose enum is not click's.
+    given = [name for name in ctx.params
+             if ctx.get_parameter_source(name).name not in ("DEFAULT", "DEFAULT_MAP")]
+    pair_options = [name for name in PAIR_OPTIONS if name in given]
+    sequence_options = [name for name in SEQUENCE_OPTIONS if name in given]
     if sequence is not None:
         if sensor_fraction != 1.0:
             raise InputError("--sensor-fraction is for pair datasets: every view of a "
                              "--sequence gets the sensor faults")
-        _refuse_unused(pair_options, "pair datasets, not --sequence")
+        _refuse_unused(ctx, pair_options, "pair datasets, not --sequence")
         spec = choose_object(split_objects(split or "test", meshes, library), object_name, seed)
         with make_progress() as progress:
             render_sequence(out, sequence, step, spec, light, (width, height), seed, realism,
                             ProgressCallback(progress))
         console.print(f"rendered {sequence} views of {spec.name} into {out}")
         return
-    _refuse_unused(sequence_options, "--sequence")
+    _refuse_unused(ctx, sequence_options, "--sequence")
     split = split or "train"
     options = PairOptions(width=width, height=height, min_angle=min_angle, max_angle=max_angle,
                           turntable=turntable, light=light)
@@ -93,12 +100,12 @@ def synth_command(
     console.print(f"rendered {rendered} scenes into {out / split}")
 
 
-def _refuse_unused(given: dict[str, bool], what: str) -> None:
-    """InputError naming the first option given (changed from its default) that this
+def _refuse_unused(ctx: typer.Context, given: list[str], what: str) -> None:
+    """InputError naming (as typed on the command line) the first option given that this
     kind of render does not use: silently ignored, it would pass for applied."""
-    unused = [option for option, changed in given.items() if changed]
-    if unused:
-        raise InputError(f"{unused[0]} is for {what}")
+    if given:
+        option = next(param.opts[0] for param in ctx.command.params if param.name == given[0])
+        raise InputError(f"{option} is for {what}")
 
 
 def _realism(cls, depth_noise: float, grazing: float, dropout: float):

@@ -10,6 +10,7 @@ import typer
 
 from scanalign.cli.common import ProgressCallback, console, handle_errors, make_progress
 from scanalign.cli.synth import parse_size
+from scanalign.errors import ScanalignError
 
 DEFAULT_DATA = Path("data/flow2pose")
 DEFAULT_RUN = Path("runs/flow2pose")
@@ -80,10 +81,17 @@ def train_command(
         raise InputError(f"--size {size}: the network needs at least {stride} pixels each way "
                          f"(its coarsest level is 1/{stride} of the image)")
     _check_run_folder(out, data)
+    partial = _partial_split(data)
     if not (data / "train").is_dir():
         _check_renderable(data, render)
         console.print(f"{data}: no dataset there; rendering the default one: "
                       f"{RENDER_TRAIN_PAIRS} training and {RENDER_TEST_PAIRS} test pairs at {width}x{height}")
+        _render_default_dataset(data, width, height, seed)
+    elif partial:
+        if not render:
+            raise InputError(f"{partial}; finish it with synth --resume (or drop --no-render, for "
+                             "the default dataset)")
+        console.print(f"{partial}; rendering the rest of the default dataset", highlight=False)
         _render_default_dataset(data, width, height, seed)
     cfg = TrainConfig(data=data, out=out, size=(width, height), batch_size=batch_size, steps=steps,
                       lr=lr, seed=seed, val_every=val_every, val_pairs=val_pairs,
@@ -138,6 +146,27 @@ def _check_run_folder(out: Path, data: Path) -> None:
     run, dataset = out.resolve(), data.resolve()
     if run == dataset or dataset in run.parents:
         raise InputError(f"--out {out}: inside the dataset {data}; give the run a folder of its own")
+
+
+def _partial_split(data: Path) -> str:
+    """'DATA/train: 10 of the 400 scenes its dataset.json records are rendered' for the
+    first split an interrupted synth left short ('' for none, or no manifest)."""
+    from scanalign.io.dataset import MANIFEST, SPLITS, list_scenes
+    from scanalign.io.files import read_json_object
+
+    try:
+        manifest = read_json_object(data / MANIFEST) if (data / MANIFEST).is_file() else {}
+    except ScanalignError:
+        return ""  # a damaged manifest: the dataset's reader names it
+    splits = manifest.get("splits") if isinstance(manifest.get("splits"), dict) else {}
+    for split in SPLITS:
+        entry = splits.get(split)
+        recorded = entry.get("count") if isinstance(entry, dict) else None
+        present = len(list_scenes(data, split))
+        if isinstance(recorded, int) and present < recorded:
+            return (f"{data / split}: {present} of the {recorded} scenes its {MANIFEST} records are "
+                    "rendered (an interrupted synth)")
+    return ""
 
 
 def _check_renderable(data: Path, render: bool) -> None:

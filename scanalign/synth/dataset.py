@@ -132,8 +132,11 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
     if len(todo) < len(indices) and not resume:
         raise InputError(f"{folder}: holds {len(indices) - len(todo)} finished scenes of this "
                          "run; pass --resume to skip them, or use another folder")
-    make_folder(folder)
+    # The manifest before the split's folder: a folder with files but no manifest is
+    # refused as someone else's (a shard starting beside this one, a rerun).
+    make_folder(out)
     write_json(out / "dataset.json", manifest)
+    make_folder(folder)
     job = Job(str(folder), split, seed, objects, options, realism, sensor_fraction,
               1 if workers > 1 else 0)
     _run(job, todo, workers, progress)

@@ -35,6 +35,7 @@ def save_checkpoint(folder: Path, model, optimizer, scheduler, step: int,
 
 CHECKPOINT_KEYS = {"model": dict, "optimizer": dict, "scheduler": dict, "torch_rng": torch.Tensor,
                    "step": int}
+"""The parts a resume needs, and the type each must have."""
 
 
 def require_checkpoint(folder: Path) -> Path:

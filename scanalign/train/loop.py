@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from types import FrameType
 
 import numpy as np
 import torch
@@ -142,7 +143,7 @@ class Trainer:
             load_weights(cfg.init, self.model, self.ctx.device)
             self.init_sha256 = weights_sha256(cfg.init)
         if cfg.freeze_flow:
-            if cfg.init is None:
+            if cfg.init is None and not cfg.resume:  # a resumed run's weights are its checkpoint's
                 raise InputError("freezing the flow network needs weights to start from (--init)")
             # Only the pose heads learn; INV-Net then needs no backward pass either.
             self.model.flow_net.requires_grad_(False)
@@ -160,11 +161,6 @@ class Trainer:
                 remove_torn_writes(cfg.out / name)
         if cfg.resume:
             self._resume()
-        elif self.ctx.is_main:
-            # A run that stopped before its first checkpoint left nothing to resume: its
-            # log would mix with this run's, and its weights pass for this run's.
-            for name in (LOG_FILE, BEST_WEIGHTS, LAST_WEIGHTS):
-                (cfg.out / name).unlink(missing_ok=True)
         self.net = self.model
         if self.ctx.world_size > 1:
             self.net = DistributedDataParallel(self.model)
@@ -215,9 +211,9 @@ class Trainer:
             # the record of what it started from.
             write_json(self.cfg.out / CONFIG_FILE,
                        {**self.cfg.to_json(), "init_sha256": self.init_sha256,
-                        "data_manifest_sha256": _manifest_sha256(self.cfg.data),
+                        "train_split_sha256": _train_split_sha256(self.cfg.data),
                         **{key: self.started[key] for key in START_DEFINING if key in self.started}})
-        with _whole_steps() as guard:
+        with _whole_steps(self.ctx.world_size == 1) as guard:
             try:
                 self._train(guard)
             except KeyboardInterrupt:
@@ -254,10 +250,12 @@ class Trainer:
         self._save()
 
     def _validation_missed(self) -> bool:
-        """Whether the run was interrupted after a step that validates but before its
-        validation was logged (that step's weights might be the best)."""
+        """Whether the run was interrupted after a step that validates (every val_every
+        steps, and the last) but before its validation was logged: that step's weights
+        might be the best."""
         log = self.cfg.out / LOG_FILE
-        if self.val_set is None or self.step == 0 or self.step % self.cfg.val_every:
+        due = self.step % self.cfg.val_every == 0 or self.step == self.cfg.steps  # the last step
+        if self.val_set is None or self.step == 0 or not due:
             return False
         return not (log.is_file() and any(r["step"] == self.step and "validation" in r
                                           for r in log_records(log)))
@@ -283,12 +281,13 @@ class Trainer:
                            lambda done, total: self.progress("validate", done, total,
                                                              f"step {self.step}"))
         self.model.train()
-        self._log({"step": self.step, "validation": metrics})
         score = metrics["ae_3step"]
         if score < self.best_score:
             save_weights(self.model, self.cfg.out / BEST_WEIGHTS,
                          {**self._weights_info(), "validation": json.dumps(metrics)})
             self.best_score = score  # after the file: an interrupt between keeps them agreed
+        # Logged last: the record says this validation is complete, best weights included.
+        self._log({"step": self.step, "validation": metrics})
 
     def _save(self) -> None:
         if not self.ctx.is_main:
@@ -317,11 +316,11 @@ class _StepGuard:
     interrupt is raised when the step ends. A second Ctrl-C within the step interrupts
     at once, as usual. Outside a step, Ctrl-C interrupts at once."""
 
-    def __init__(self, previous):
+    def __init__(self, previous: Callable | int | None):
         self.previous, self.in_step, self.pending = previous, False, False
         self.torn = False  # a second Ctrl-C cut a step short: nothing to checkpoint
 
-    def handler(self, signum, frame) -> None:
+    def handler(self, signum: int, frame: FrameType | None) -> None:
         if not self.in_step:
             raise KeyboardInterrupt
         self.pending = True
@@ -342,13 +341,17 @@ class _StepGuard:
 
 
 @contextlib.contextmanager
-def _whole_steps() -> Iterator[_StepGuard]:
-    """A _StepGuard installed as the SIGINT handler for the block (signal handlers live
-    in the main thread only: elsewhere the guard holds nothing back)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield _StepGuard(None)
-        return
+def _whole_steps(single_process: bool) -> Iterator[_StepGuard]:
+    """A _StepGuard installed as the SIGINT handler for the block, where it can be (else
+    the guard holds nothing back and Ctrl-C works as usual)."""
     previous = signal.getsignal(signal.SIGINT)
+    # Signal handlers live in the main thread only; an ignored SIGINT (or one not set
+    # from Python) stays as it is; with several processes one rank could stop between
+    # steps while another waits in the step's all-reduce, so they keep Ctrl-C as usual.
+    if (threading.current_thread() is not threading.main_thread() or not callable(previous)
+            or not single_process):
+        yield _StepGuard(previous)
+        return
     guard = _StepGuard(previous)
     signal.signal(signal.SIGINT, guard.handler)
     try:
@@ -376,33 +379,44 @@ def _check_same_run(cfg: TrainConfig, started: dict, config: Path) -> None:
                              f"with {now[key]!r} cannot continue it (give its options, or another --out)")
 
 
-START_DEFINING = ("init", "init_sha256", "data_manifest_sha256")
+START_DEFINING = ("init", "init_sha256", "train_split_sha256")
 """What a run started from, kept in its config.json when it is resumed."""
 
 
 def _check_same_start(cfg: TrainConfig, started: dict, config: Path) -> None:
-    """InputError when --resume names another dataset (by its manifest's sha256) or
-    other --init weights than the run at cfg.out started with: the checkpoint would go
-    on with other data, or the record would name weights it never started from. --init
-    may be left out on resume (the checkpoint holds the weights)."""
-    theirs, ours = started.get("data_manifest_sha256"), _manifest_sha256(cfg.data)
+    """InputError when --resume names another training set (its dataset.json's train
+    split) or other --init weights than the run at cfg.out started with: the checkpoint
+    would go on with other data, or the record would name weights it never started
+    from. --init may be left out on resume (the checkpoint holds the weights)."""
+    theirs, ours = started.get("train_split_sha256"), _train_split_sha256(cfg.data)
     if theirs is not None and ours != theirs:
-        raise InputError(f"{cfg.data}: not the dataset the run in {cfg.out} started on (its "
-                         f"dataset.json differs); give that --data, or another --out")
+        what = ("has no dataset.json train split" if ours is None
+                else "its dataset.json records another train split")
+        raise InputError(f"{cfg.data}: not the dataset the run in {cfg.out} started on ({what}); "
+                         "give that --data, or another --out")
     if cfg.init is None or "init" not in started:
         return
     if started["init"] is None:
         raise InputError(f"{config}: the run started from a random initialisation; --resume "
                          f"with --init {cfg.init} cannot continue it (drop --init)")
-    if Path(started["init"]) != Path(cfg.init):
+    if not _same_init(Path(started["init"]), started.get("init_sha256"), Path(cfg.init)):
         raise InputError(f"{config}: the run started from --init {started['init']}; --resume "
                          f"with --init {cfg.init} cannot continue it (drop --init)")
 
 
+def _same_init(theirs: Path, theirs_sha256: str | None, ours: Path) -> bool:
+    """Whether --init names the weights a run started from: the same path as given, the
+    same file by another path, or the same bytes (the file at the path may have been
+    replaced since, as a later release of the weights)."""
+    if theirs == ours or _same_file(theirs, ours):
+        return True
+    return ours.is_file() and theirs_sha256 is not None and weights_sha256(ours) == theirs_sha256
+
+
 def _check_out_folder(cfg: TrainConfig) -> None:
     """InputError for a run folder this run cannot use: it holds a run and --resume was
-    not given, it holds weights or a log of no run started there (they would be
-    deleted), or the --init weights lie where this run writes its own."""
+    not given, it holds weights or a log without a checkpoint, or the --init weights lie
+    where this run writes its own."""
     out = cfg.out
     if cfg.resume:
         require_checkpoint(out)  # before anything is created: no empty folder left behind
@@ -413,21 +427,29 @@ def _check_out_folder(cfg: TrainConfig) -> None:
                                     for name in (BEST_WEIGHTS, LAST_WEIGHTS)):
         raise InputError(f"{cfg.init}: the --init weights are in --out, where this run writes "
                          "its own; copy them elsewhere or use another --out")
-    if not (out / CONFIG_FILE).is_file():
-        found = [name for name in (BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE) if (out / name).exists()]
-        if found:
-            raise InputError(f"{out / found[0]}: not written by a run started in {out}; "
-                             "use another --out")
+    # Without a checkpoint, weights or a log are an earlier run's (one killed before its
+    # first checkpoint, or a run folder kept without it): this run would mix its log
+    # with theirs or overwrite their weights, so they are the user's to remove.
+    found = [name for name in (BEST_WEIGHTS, LAST_WEIGHTS, LOG_FILE) if (out / name).exists()]
+    if found:
+        raise InputError(f"{out / found[0]}: an earlier run's, without its checkpoint to resume "
+                         "from; delete it or use another --out")
 
 
 def _same_file(a: Path, b: Path) -> bool:
+    """Whether both paths exist and are one file (a link, or relative and absolute)."""
     return Path(a).exists() and Path(b).exists() and os.path.samefile(a, b)
 
 
-def _manifest_sha256(data: Path) -> str | None:
-    """sha256 of the dataset's dataset.json (None: it has none)."""
-    manifest = Path(data) / "dataset.json"
-    return hashlib.sha256(manifest.read_bytes()).hexdigest() if manifest.is_file() else None
+def _train_split_sha256(data: Path) -> str | None:
+    """sha256 of the train split's entry in the dataset's dataset.json, which fixes its
+    scenes (None: no manifest or no such entry). Rendering the test split later leaves it."""
+    path = Path(data) / "dataset.json"
+    try:
+        entry = json.loads(path.read_text())["splits"]["train"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return hashlib.sha256(json.dumps(entry, sort_keys=True).encode()).hexdigest()
 
 
 def _check_init_config(cfg: TrainConfig) -> None:

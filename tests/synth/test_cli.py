@@ -49,7 +49,7 @@ def test_extra_objects_are_rendered_and_recorded(tmp_path):
     (["--sequence", "4", "--depth-noise", "0.01", "--sensor-fraction", "0.5"], "--sensor-fraction"),
     (["--depth-noise", "nan"], "--depth-noise"),
     (["--sequence", "3", "--depth-noise", "nan"], "--depth-noise"),
-    (["--step", "30"], "--step is for --sequence"),
+    (["--step", "45"], "--step is for --sequence"),
     (["--object", "rock-03"], "--object is for --sequence"),
     (["--turntable", "2"], "turntable axis probability 2.0"),
     (["--turntable", "nan"], "turntable axis probability nan"),
@@ -93,7 +93,7 @@ def test_an_output_under_a_file_is_one_line_naming_it(tmp_path, kind):
 
 
 @pytest.mark.parametrize("args", [["--min-angle", "5"], ["--resume"], ["--count", "3"],
-                                  ["--workers", "1"]])
+                                  ["--count", "1000"], ["--workers", "2"]])  # defaults too
 def test_a_sequence_refuses_the_options_of_pair_datasets(tmp_path, args):
     result = runner.invoke(app, ["synth", str(tmp_path / "s"), "--sequence", "3", *args])
     assert result.exit_code == 2, result.output

@@ -70,16 +70,16 @@ def test_a_second_run_into_the_same_folder_is_refused(tiny_dataset, tmp_path):
         train(tiny_config(tiny_dataset, tmp_path / "run", steps=1))
 
 
-def test_a_run_stopped_before_its_first_checkpoint_starts_again(tiny_dataset, tmp_path):
+def test_a_run_stopped_before_its_first_checkpoint_is_refused_not_deleted(tiny_dataset, tmp_path):
     cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=3, checkpoint_minutes=1e3)
     with pytest.raises(_Killed):
         train(cfg, progress=_kill_at(2))
     assert not (cfg.out / "last.pt").exists() and (cfg.out / "metrics.jsonl").exists()
-    (cfg.out / "best.safetensors").write_bytes(b"the stopped run's")
-    Trainer(cfg)  # a new run that has not validated yet has no best weights of its own
-    assert not (cfg.out / "best.safetensors").exists()
-    train(cfg)
-    assert sorted(_losses(cfg.out)) == [1, 2, 3]  # the stopped run's records are gone
+    log = (cfg.out / "metrics.jsonl").read_bytes()
+    # A kill (not Ctrl-C, which checkpoints) left a log but nothing to resume from.
+    with pytest.raises(InputError, match="metrics.jsonl: an earlier run's, without its checkpoint"):
+        Trainer(cfg)
+    assert (cfg.out / "metrics.jsonl").read_bytes() == log
     with pytest.raises(InputError, match="no checkpoint to resume from"):
         train(tiny_config(tiny_dataset, tmp_path / "other", steps=1, resume=True))
 

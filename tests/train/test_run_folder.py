@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import signal
+from pathlib import Path
 
 import pytest
 import torch
@@ -63,6 +64,20 @@ def test_ctrl_c_before_a_validation_validates_on_resume(tiny_dataset, tmp_path):
     assert [r["step"] for r in log_records(cfg.out / "metrics.jsonl") if "validation" in r] == [2, 4]
 
 
+def test_ctrl_c_in_the_last_validation_validates_on_resume(tiny_dataset, tmp_path):
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=3, val_every=2, checkpoint_minutes=1e3)
+
+    def interrupt_the_last_validation(stage, done, total, status):
+        if stage == "validate" and status == "step 3":
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(TrainingInterrupted, match="step 3"):
+        train(cfg, progress=interrupt_the_last_validation)
+    assert [r["step"] for r in log_records(cfg.out / "metrics.jsonl") if "validation" in r] == [2]
+    train(dataclasses.replace(cfg, resume=True))
+    assert [r["step"] for r in log_records(cfg.out / "metrics.jsonl") if "validation" in r] == [2, 3]
+
+
 def test_the_cli_says_where_an_interrupted_run_continues(tiny_dataset, tmp_path, monkeypatch):
     _sigint_during_step(monkeypatch, at_step=0)
     result = CliRunner().invoke(app, ["train", "--data", str(tiny_dataset), "--out",
@@ -84,13 +99,17 @@ def test_init_weights_in_the_run_folder_are_refused_and_kept(tiny_dataset, tmp_p
     assert (out / "best.safetensors").read_bytes() == kept
 
 
-def test_weights_of_no_run_started_there_are_not_deleted(tiny_dataset, tmp_path):
+@pytest.mark.parametrize("with_config", [False, True])
+def test_weights_without_a_checkpoint_are_not_deleted(tiny_dataset, tmp_path, with_config):
+    # As a run folder kept without its checkpoint (the shipped runs' folders) holds them.
     out = tmp_path / "out"
     out.mkdir()
-    (out / "last.safetensors").write_bytes(b"someone's weights")
-    with pytest.raises(InputError, match="last.safetensors: not written by a run started in"):
+    (out / "best.safetensors").write_bytes(b"someone's weights")
+    if with_config:
+        (out / "config.json").write_text("{}")
+    with pytest.raises(InputError, match="best.safetensors: an earlier run's, without its checkpoint"):
         train(tiny_config(tiny_dataset, out, steps=1))
-    assert (out / "last.safetensors").read_bytes() == b"someone's weights"
+    assert (out / "best.safetensors").read_bytes() == b"someone's weights"
 
 
 def test_resume_refuses_another_dataset_and_another_init(tiny_dataset, tmp_path):
@@ -107,9 +126,29 @@ def test_resume_refuses_another_dataset_and_another_init(tiny_dataset, tmp_path)
         train(dataclasses.replace(cfg, steps=3, resume=True, init=cfg.out / "last.safetensors"))
     moved = tmp_path / "moved"  # the same dataset in another place continues
     shutil.copytree(tiny_dataset, moved)
+    manifest = json.loads((moved / "dataset.json").read_text())
+    manifest["splits"]["test"]["count"] = 3  # a test split extended since: the same training data
+    (moved / "dataset.json").write_text(json.dumps(manifest))
     train(dataclasses.replace(cfg, data=moved, steps=3, resume=True))
     recorded = json.loads((cfg.out / "config.json").read_text())
     assert recorded["init"] is None and sorted(_losses(cfg.out)) == [1, 2, 3]
+
+
+def test_resume_knows_its_init_by_another_path_or_by_its_bytes(tiny_dataset, tmp_path, monkeypatch):
+    first = train(tiny_config(tiny_dataset, tmp_path / "first", steps=1))
+    shutil.copy(first / "last.safetensors", tmp_path / "init.safetensors")
+    monkeypatch.chdir(tmp_path)
+    cfg = tiny_config(tiny_dataset, tmp_path / "run", steps=2, init=Path("init.safetensors"))
+    train(cfg)
+    train(dataclasses.replace(cfg, steps=3, resume=True, init=tmp_path / "init.safetensors"))
+    shutil.copy(tmp_path / "init.safetensors", tmp_path / "copy.safetensors")
+    train(dataclasses.replace(cfg, steps=4, resume=True, init=tmp_path / "copy.safetensors"))
+    other = train(tiny_config(tiny_dataset, tmp_path / "other", steps=2, lr=1e-2))
+    with pytest.raises(InputError, match="the run started from --init init.safetensors"):
+        train(dataclasses.replace(cfg, steps=5, resume=True, init=other / "last.safetensors"))
+    frozen = dataclasses.replace(cfg, out=tmp_path / "frozen", freeze_flow=True)
+    train(frozen)
+    train(dataclasses.replace(frozen, steps=3, resume=True, init=None))  # the checkpoint has them
 
 
 def test_a_checkpoint_without_its_schedule_is_refused(tiny_dataset, tmp_path):
@@ -153,4 +192,16 @@ def test_the_cli_says_what_a_folder_without_a_train_split_is(tiny_dataset, tmp_p
     assert other.exit_code == 2 and "not a pair dataset" in other.output, other.output
     missing = _train_cli("--data", tmp_path / "new", "--out", tmp_path / "run")
     assert missing.exit_code == 2 and "drop --no-render to render the default dataset" in missing.output
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_cli_refuses_a_dataset_rendered_in_part(tiny_dataset, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    manifest = json.loads((data / "dataset.json").read_text())
+    manifest["splits"]["train"]["count"] = 12  # as an interrupted synth of 12 leaves it
+    (data / "dataset.json").write_text(json.dumps(manifest))
+    result = _train_cli("--data", data, "--out", tmp_path / "run")
+    assert result.exit_code == 2, result.output
+    assert "4 of the 12 scenes its dataset.json records are rendered" in result.output
     assert not (tmp_path / "run").exists()
