@@ -90,17 +90,17 @@ def _yes(flag: bool) -> str:
 def _print_dataset(summary: PathSummary) -> None:
     """Each split's scenes and the settings its manifest records; warnings for a split
     rendered only in part, a dataset without scenes or without a manifest."""
-    from scanalign.io.dataset import MANIFEST
+    from scanalign.io.dataset import MANIFEST, recorded_count
 
-    splits = summary.manifest.get("splits", {})
+    splits = summary.manifest.get("splits", {})  # read by `describe`
     for split, count in summary.scene_counts.items():
         entry = splits.get(split, {})
         if not count and not entry:
             continue
-        asked = entry.get("count")
-        scenes = f"{count} of {asked}" if isinstance(asked, int) and asked != count else str(count)
+        asked = recorded_count(entry)
+        scenes = f"{count} of {asked}" if asked is not None and asked != count else str(count)
         console.print(f"  {split}: {scenes} pair scenes{_split_settings(entry)}", highlight=False)
-        if isinstance(asked, int) and count < asked:
+        if asked is not None and count < asked:
             warn(f"{summary.path / split}: {count} of the {asked} scenes its manifest records are "
                  "rendered (a synth interrupted, or still running; an interrupted one continues "
                  "with --resume)", console)

@@ -10,7 +10,6 @@ import typer
 
 from scanalign.cli.common import ProgressCallback, console, handle_errors, make_progress
 from scanalign.cli.synth import parse_size
-from scanalign.errors import ScanalignError
 
 DEFAULT_DATA = Path("data/flow2pose")
 DEFAULT_RUN = Path("runs/flow2pose")
@@ -81,13 +80,12 @@ def train_command(
         raise InputError(f"--size {size}: the network needs at least {stride} pixels each way "
                          f"(its coarsest level is 1/{stride} of the image)")
     _check_run_folder(out, data)
-    partial = _partial_split(data)
     if not (data / "train").is_dir():
         _check_renderable(data, render)
         console.print(f"{data}: no dataset there; rendering the default one: "
                       f"{RENDER_TRAIN_PAIRS} training and {RENDER_TEST_PAIRS} test pairs at {width}x{height}")
         _render_default_dataset(data, width, height, seed)
-    elif partial:
+    elif partial := _partial_split(data):
         if not render:
             raise InputError(f"{partial}; finish it with synth --resume (or drop --no-render, for "
                              "the default dataset)")
@@ -151,19 +149,13 @@ def _check_run_folder(out: Path, data: Path) -> None:
 def _partial_split(data: Path) -> str:
     """'DATA/train: 10 of the 400 scenes its dataset.json records are rendered' for the
     first split an interrupted synth left short ('' for none, or no manifest)."""
-    from scanalign.io.dataset import MANIFEST, SPLITS, list_scenes
-    from scanalign.io.files import read_json_object
+    from scanalign.io.dataset import MANIFEST, SPLITS, list_scenes, manifest_splits, recorded_count
 
-    try:
-        manifest = read_json_object(data / MANIFEST) if (data / MANIFEST).is_file() else {}
-    except ScanalignError:
-        return ""  # a damaged manifest: the dataset's reader names it
-    splits = manifest.get("splits") if isinstance(manifest.get("splits"), dict) else {}
+    splits = manifest_splits(data)
     for split in SPLITS:
-        entry = splits.get(split)
-        recorded = entry.get("count") if isinstance(entry, dict) else None
+        recorded = recorded_count(splits.get(split, {}))
         present = len(list_scenes(data, split))
-        if isinstance(recorded, int) and present < recorded:
+        if recorded is not None and present < recorded:
             return (f"{data / split}: {present} of the {recorded} scenes its {MANIFEST} records are "
                     "rendered (an interrupted synth)")
     return ""
@@ -173,13 +165,14 @@ def _check_renderable(data: Path, render: bool) -> None:
     """InputError when `data` has no train/ split and the default dataset cannot (or
     may not) be rendered into it, saying what the folder is instead."""
     from scanalign.errors import InputError
+    from scanalign.io.dataset import MANIFEST, SPLITS
 
     if data.exists() and not data.is_dir():
         raise InputError(f"{data}: is a file, not a dataset folder")
-    if data.name in ("train", "test") and (data.parent / "dataset.json").is_file():
+    if data.name in SPLITS and (data.parent / MANIFEST).is_file():
         raise InputError(f"{data}: is a split of a dataset; give --data {data.parent}")
-    if (data / "dataset.json").is_file():
-        raise InputError(f"{data}: its dataset.json has no train/ split (render it with "
+    if (data / MANIFEST).is_file():
+        raise InputError(f"{data}: its {MANIFEST} has no train/ split (render it with "
                          f"scanalign synth {data} --split train)")
     if data.is_dir() and any(data.iterdir()):
         raise InputError(f"{data}: holds no train/ split: not a pair dataset of scanalign synth")

@@ -33,6 +33,24 @@ def read_manifest(root: Path) -> dict:
     return read_json_object(path)
 
 
+def manifest_splits(root: Path) -> dict[str, dict]:
+    """The split entries of ROOT/dataset.json ({} without a readable one): what the
+    manifest records of each split, whatever else it holds."""
+    path = Path(root) / MANIFEST
+    try:
+        manifest = read_json_object(path) if path.is_file() else {}
+    except InputError:
+        return {}  # a damaged manifest: the dataset's readers name it
+    splits = manifest.get("splits")
+    return {k: v for k, v in splits.items() if isinstance(v, dict)} if isinstance(splits, dict) else {}
+
+
+def recorded_count(entry: dict) -> int | None:
+    """The scene count a split's manifest entry records (None: none)."""
+    count = entry.get("count")
+    return count if isinstance(count, int) else None
+
+
 def write_manifest(root: Path, manifest: dict) -> None:
     write_json(Path(root) / MANIFEST, manifest)
 

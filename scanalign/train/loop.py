@@ -23,6 +23,7 @@ from torch.utils.data import DataLoader
 
 from scanalign.errors import InputError
 from scanalign.io.atomic import make_folder, remove_torn_writes, write_bytes, write_json
+from scanalign.io.dataset import manifest_splits
 from scanalign.io.files import read_json, read_text
 from scanalign.net.config import InvNetConfig, PoseNetConfig
 from scanalign.net.flow2pose import Flow2PoseNet
@@ -208,11 +209,12 @@ class Trainer:
         if self.ctx.is_main:
             # init_sha256 names the weights a fine-tuning run started from, should the
             # file at `init` be replaced later (the card follows it); a resumed run keeps
-            # the record of what it started from.
-            write_json(self.cfg.out / CONFIG_FILE,
-                       {**self.cfg.to_json(), "init_sha256": self.init_sha256,
-                        "train_split_sha256": _train_split_sha256(self.cfg.data),
-                        **{key: self.started[key] for key in START_DEFINING if key in self.started}})
+            # the `init` it started from (a resume may leave --init out).
+            record = {**self.cfg.to_json(), "init_sha256": self.init_sha256,
+                      "train_split_sha256": _train_split_sha256(self.cfg.data)}
+            if "init" in self.started:
+                record["init"] = self.started["init"]
+            write_json(self.cfg.out / CONFIG_FILE, record)
         with _whole_steps(self.ctx.world_size == 1) as guard:
             try:
                 self._train(guard)
@@ -379,10 +381,6 @@ def _check_same_run(cfg: TrainConfig, started: dict, config: Path) -> None:
                              f"with {now[key]!r} cannot continue it (give its options, or another --out)")
 
 
-START_DEFINING = ("init", "init_sha256", "train_split_sha256")
-"""What a run started from, kept in its config.json when it is resumed."""
-
-
 def _check_same_start(cfg: TrainConfig, started: dict, config: Path) -> None:
     """InputError when --resume names another training set (its dataset.json's train
     split) or other --init weights than the run at cfg.out started with: the checkpoint
@@ -444,10 +442,8 @@ def _same_file(a: Path, b: Path) -> bool:
 def _train_split_sha256(data: Path) -> str | None:
     """sha256 of the train split's entry in the dataset's dataset.json, which fixes its
     scenes (None: no manifest or no such entry). Rendering the test split later leaves it."""
-    path = Path(data) / "dataset.json"
-    try:
-        entry = json.loads(path.read_text())["splits"]["train"]
-    except (OSError, ValueError, KeyError, TypeError):
+    entry = manifest_splits(data).get("train")
+    if entry is None:
         return None
     return hashlib.sha256(json.dumps(entry, sort_keys=True).encode()).hexdigest()
 
