@@ -43,7 +43,7 @@ from scanalign.evaluate.report import (
     write_report_json,
 )
 from scanalign.evaluate.run import recall_panels
-from scanalign.evaluate.sequences import SequenceEvaluation, evaluate_sequence
+from scanalign.evaluate.sequences import SequenceEvaluation, default_options, evaluate_sequence
 from scanalign.evaluate.targets import benchmark_targets, targets_table
 from scanalign.io.dataset import list_scenes
 from scanalign.io.paths import readable
@@ -191,6 +191,10 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
     sequences = []
     for i, (folder, *_) in enumerate(sequence_folders(config)):
         sequences.append(evaluate_sequence(folder, config.weights, config.seed))
+        # An ablation: what the joint refinement costs in time and buys in accuracy.
+        sequences.append(evaluate_sequence(folder, config.weights, config.seed,
+                                           options=dataclasses.replace(default_options(config.seed),
+                                                                       joint=None)))
         sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True))
         sequences.append(evaluate_sequence(folder, seed=config.seed, classical=True,
                                            scanalign_stages=True))

@@ -26,7 +26,7 @@ from scanalign.evaluate.network_steps import (
     within_pct,
 )
 from scanalign.evaluate.pairs import PairEvaluation
-from scanalign.evaluate.sequences import SequenceEvaluation
+from scanalign.evaluate.sequences import WITHOUT_JOINT, SequenceEvaluation
 from scanalign.evaluate.summary import ALL, GroupSummary
 from scanalign.io.atomic import write_bytes, write_json
 from scanalign.pipeline import CHAIN_METHOD, FIXED_STEP_METHOD, TURNTABLE_METHOD, StageTimes
@@ -151,7 +151,7 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation],
     rows = []
     for e in evaluations:
         s = e.surface
-        rows.append((Path(e.folder).name, e.estimator.split(" (")[0].split(":")[0],
+        rows.append((Path(e.folder).name, _short_pipeline(e.estimator),
                      f"{len(e.aligned_views)}/{e.n_views}",
                      "yes" if e.loop_closed else "no", fmt(e.trajectory.rotation_rmse_deg, 2),
                      fmt(e.trajectory.translation_rmse_pct, 2),
@@ -163,6 +163,13 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation],
                "drift after deg", "mesh median %", "mesh p90 %", "Chamfer %", "s")
     return Table(title, columns, tuple(rows),
                  "% of the object size; drift: RRE of the last view's pose relative to view 0")
+
+
+def _short_pipeline(estimator: str) -> str:
+    """An estimator name without its weights path or stage list ("network", "classical",
+    "classical + scanalign stages"), keeping an ablation's "without joint refinement"."""
+    short = estimator.split(" (")[0].split(":")[0]
+    return f"{short}, {WITHOUT_JOINT}" if estimator.endswith(WITHOUT_JOINT) else short
 
 
 def turntable_step_deg(n_views: int) -> float:

@@ -54,6 +54,13 @@ Progress = Callable[[str, int, int, str], None]
 CLASSICAL = "classical: FPFH + RANSAC, ICP, pose graph"
 CLASSICAL_WITH_STAGES = ("classical + scanalign stages: FPFH + RANSAC, ICP, pose graph, "
                          "turntable prior, joint refinement")
+WITHOUT_JOINT = "without joint refinement"
+
+
+def is_default_network(estimator: str) -> bool:
+    """Whether a SequenceEvaluation's estimator name is align's default pipeline with the
+    network (not an ablation of it)."""
+    return estimator.startswith("network") and not estimator.endswith(WITHOUT_JOINT)
 
 
 @dataclass(frozen=True)
@@ -132,10 +139,9 @@ class AlignChoice:
     def evaluate(self, folder: Path, weights: Path | None, seed: int, progress: Progress | None,
                  depth_scale: float, isolation: Isolation | None = None) -> SequenceEvaluation:
         """evaluate_sequence with these options (and RANSAC seeded by `seed`)."""
-        options = AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)),
-                               loop=self.loop, skip_edges=self.skip_edges,
-                               turntable=TurntableOptions() if self.turntable else None,
-                               joint=JointOptions() if self.joint else None)
+        options = dataclasses.replace(default_options(seed), loop=self.loop, skip_edges=self.skip_edges,
+                                      turntable=TurntableOptions() if self.turntable else None,
+                                      joint=JointOptions() if self.joint else None)
         if self.methods == ():
             return evaluate_sequence(folder, None, seed, options, progress, classical=True,
                                      scanalign_stages=self.turntable or self.joint,
@@ -167,7 +173,7 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     reading = time.perf_counter()
     sequence = read_scans(Path(folder), depth_scale, isolation)
     read_seconds = time.perf_counter() - reading
-    options = options or AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
+    options = options or default_options(seed)
     # Checked here, where the messages can name the folder and the depth files.
     check_views(sequence.views, options.min_valid_pixels, Path(folder),
                 scan_depth_files(Path(folder), sequence), (isolation or Isolation()).kept_text())
@@ -188,6 +194,8 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         hypotheses = (NetworkHypotheses(estimator, methods or DEFAULT_HYPOTHESES)
                       if estimator is not None else None)
         name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
+        if options.joint is None:
+            name += f", {WITHOUT_JOINT}"
         warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
     started = time.perf_counter()
     try:
@@ -200,6 +208,11 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     measured = measure_alignment(sequence, result, name, seed,
                                  sequence.notes + warnings + result.warnings, mesh)
     return dataclasses.replace(measured, read_seconds=read_seconds)
+
+
+def default_options(seed: int = 0) -> AlignOptions:
+    """align's default options, FPFH + RANSAC seeded with `seed`."""
+    return AlignOptions(register=RegisterOptions(global_=GlobalOptions(seed=seed)))
 
 
 def _classical_name(options: AlignOptions) -> str:

@@ -32,7 +32,7 @@ from scanalign.evaluate.report import (
     turntable_step_deg,
     view_errors_deg,
 )
-from scanalign.evaluate.sequences import CLASSICAL, SequenceEvaluation
+from scanalign.evaluate.sequences import CLASSICAL, SequenceEvaluation, is_default_network
 from scanalign.register.network import REFINED
 
 PAPER_AE_INCONSISTENT = 0.035
@@ -115,7 +115,7 @@ def align_targets(sequences: Sequence[SequenceEvaluation],
                   steps: Sequence[NetworkStep]) -> list[TargetCheck]:
     """Issue 5's targets on the benchmark's turntable sequences."""
     checks = []
-    network = by_turntable_step([e for e in sequences if e.estimator.startswith("network")])
+    network = by_turntable_step([e for e in sequences if is_default_network(e.estimator)])
     classical = by_turntable_step([e for e in sequences if e.estimator == CLASSICAL])
     for step, group in sorted(network.items()):
         share = SEQUENCES_ALL_WITHIN.get(step)
@@ -149,7 +149,7 @@ def large_targets(sequences: Sequence[SequenceEvaluation], size: str) -> list[Ta
     """Issue 5's time target on the network's 8-view sequences at the large size: the
     slowest, reading the views and aligning them; and that each was aligned (every view
     within 1 degree), since a fast failure is no answer."""
-    ours = [e for e in sequences if e.estimator.startswith("network") and e.n_views == LARGE_VIEWS]
+    ours = [e for e in sequences if is_default_network(e.estimator) and e.n_views == LARGE_VIEWS]
     if not ours:
         return []
     # A time not measured counts as too slow, so that it cannot hide behind the others.

@@ -31,6 +31,8 @@ def test_toy_benchmark(tmp_path, capsys):
     assert "python -m scanalign.evaluate.benchmark --out" in printed
     assert "| icp |" in printed and "| 4x90-00 |" in printed
     assert "Turntable sequences: time of each stage" in printed
+    # The ablation without the joint refinement, in the tables beside align's default.
+    assert "| 4x90-00 | network, without joint refinement |" in printed
     document = json.loads((out / "results.json").read_text())
     assert len(document["evaluation"]["pairs"]["records"]) == 2
     assert document["command"] in printed

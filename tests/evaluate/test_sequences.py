@@ -96,6 +96,22 @@ def test_the_classical_pipeline_runs_without_scanalign_stages_unless_asked(turnt
     assert plain.estimator != ablation.estimator
 
 
+def test_the_network_without_joint_refinement_is_named_so(turntable, tiny_weights, monkeypatch):
+    import scanalign.evaluate.sequences as sequences
+    from scanalign.errors import RegistrationError
+
+    def stop(views, options, *args):
+        raise RegistrationError("stop here")
+
+    monkeypatch.setattr(sequences, "align_sequence", stop)
+    default = sequences.evaluate_sequence(turntable, tiny_weights)
+    options = dataclasses.replace(sequences.default_options(), joint=None)
+    ablation = sequences.evaluate_sequence(turntable, tiny_weights, options=options)
+    assert sequences.is_default_network(default.estimator)
+    assert ablation.estimator == f"{default.estimator}, without joint refinement"
+    assert not sequences.is_default_network(ablation.estimator)
+
+
 def _align_report(turntable, tiny_weights, out):
     """What `align --poses` writes for the turntable, with the tiny network."""
     views = read_sequence(turntable).views

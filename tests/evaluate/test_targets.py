@@ -86,7 +86,9 @@ def test_align_targets(sequence_evaluation):
     theirs = [run(CLASSICAL, {k: 0.3 for k in range(n) if k != 2}, 1.0)] * 5
     steps = [NetworkStep("s", 8, 0, 1, {"3step": 9.0, "procrustes": 4.0, "refined": 1.0}),
              NetworkStep("s", 8, 1, 2, {"3step": 9.0, "procrustes": 9.0, "refined": 1.0})]
-    checks = by_target(align_targets(ours + theirs, steps))
+    # The benchmark's ablation without the joint refinement is no figure of align's.
+    ablation = [run("network (w), without joint refinement", {k: 5.0 for k in range(n)}, 0.5)] * 5
+    checks = by_target(align_targets(ours + ablation + theirs, steps))
     assert checks[f"{n} x 90 deg: sequences with every view within 1 deg"] == ("4/5", True)
     network_alone = next(v for k, v in checks.items() if k.startswith("network alone"))
     assert network_alone == ("100.0", True)       # the refined pose, fixed in advance
