@@ -142,14 +142,12 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
         REFINED,
         NetworkHypotheses,
         NetworkPoseEstimator,
-        default_weights,
+        require_weights,
     )
 
-    path = weights if weights is not None else default_weights()
-    if weights is None and not path.is_file():
-        raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
-    estimator = NetworkPoseEstimator(path)
+    path = require_weights(weights)
     methods = methods or DEFAULT_HYPOTHESES
+    estimator = NetworkPoseEstimator(path, refine=REFINED in methods)
     return (NetworkHypotheses(estimator, methods), path,
             estimator.refine_path if REFINED in methods else None)
 

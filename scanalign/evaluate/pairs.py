@@ -7,6 +7,7 @@ PoseErrors and time. `summary.summarise` turns the records into the tables' figu
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +38,7 @@ from scanalign.io.pairs import read_pair
 from scanalign.io.views import read_view_meta
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import deterministic_open3d
-from scanalign.register.network import NetworkPoseEstimator
+from scanalign.register.network import WEIGHTS_ENV, NetworkPoseEstimator
 from scanalign.scan import PairScene
 
 Progress = Callable[[str, int, int, str], None]
@@ -168,9 +169,11 @@ def select_methods(names: Sequence[str] | None, weights: Path | None):
     estimator, path = load_network(weights)
     if estimator is not None:
         return methods, estimator, str(path), []
-    if names or weights is not None:
-        raise InputError(f"{path}: no such weights file, which {', '.join(needing)} need "
-                         "(give --weights or set $SCANALIGN_WEIGHTS)")
+    from_env = weights is None and bool(os.environ.get(WEIGHTS_ENV))
+    if names or weights is not None or from_env:
+        origin = f" (from ${WEIGHTS_ENV})" if from_env else ""
+        raise InputError(f"{path}{origin}: no such weights file, which {', '.join(needing)} need "
+                         f"(give --weights or set ${WEIGHTS_ENV})")
     warning = f"{path}: no weights file; left out {', '.join(needing)}"
     return [m for m in methods if not m.needs_network], None, None, [warning]
 

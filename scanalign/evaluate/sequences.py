@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 
 from scanalign.errors import InputError, RegistrationError
-from scanalign.evaluate.methods import load_network
 from scanalign.evaluate.metrics import PoseErrors, pose_errors
 from scanalign.evaluate.sequence_metrics import (
     SurfaceErrors,
@@ -46,7 +45,13 @@ from scanalign.pipeline import (
 )
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, JointOptions, RegisterOptions, sequence_size
-from scanalign.register.network import DEFAULT_HYPOTHESES, NetworkHypotheses
+from scanalign.register.network import (
+    DEFAULT_HYPOTHESES,
+    REFINED,
+    NetworkHypotheses,
+    NetworkPoseEstimator,
+    require_weights,
+)
 from scanalign.scan import View
 from scanalign.turntable import TurntableOptions
 
@@ -157,8 +162,8 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
                       depth_scale: float = DEFAULT_DEPTH_SCALE,
                       methods: tuple[str, ...] | None = None,
                       isolation: Isolation | None = None) -> SequenceEvaluation:
-    """Align the sequence in `folder` (network hypotheses when a weights file is found,
-    else ICP from identity with the FPFH + RANSAC fallback) and measure the result.
+    """Align the sequence in `folder` as `align` does (the network's hypotheses from
+    `weights`, else $SCANALIGN_WEIGHTS, else the shipped weights) and measure the result.
     classical=True runs the strongest classical pipeline instead: FPFH + RANSAC for every
     pair, coarse-to-fine ICP, the pose graph with the loop edge (no network), without
     scanalign's turntable prior and joint refinement unless `scanalign_stages` (an
@@ -167,7 +172,7 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
     order); isolation: what of each view is kept (align's --depth-range, --remove-plane).
 
     Raises InputError naming the first data JSON without R, t (a recording without its
-    trajectory .log), a damaged object.ply or a named weights file that is missing;
+    trajectory .log), a damaged object.ply or weights that are missing;
     RegistrationError when nothing aligns.
     """
     reading = time.perf_counter()
@@ -186,28 +191,31 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         if not scanalign_stages:
             options = dataclasses.replace(options, turntable=None, joint=None)
         name = _classical_name(options)
-        hypotheses, warnings = (lambda view0, view1: []), ()
+        hypotheses = _no_hypotheses
     else:
-        estimator, path = load_network(weights)
-        if estimator is None and weights is not None:
-            raise InputError(f"{path}: no such weights file")
-        hypotheses = (NetworkHypotheses(estimator, methods or DEFAULT_HYPOTHESES)
-                      if estimator is not None else None)
-        name = f"network ({path})" if estimator is not None else "none: ICP from identity, FPFH fallback"
+        # As align runs it: a weights file that is not there is an error, not another pipeline.
+        path = require_weights(weights)
+        methods = methods or DEFAULT_HYPOTHESES
+        hypotheses = NetworkHypotheses(NetworkPoseEstimator(path, refine=REFINED in methods), methods)
+        name = f"network ({path})"
         if options.joint is None:
             name += f", {WITHOUT_JOINT}"
-        warnings = () if estimator is not None else (f"{path}: no weights file; aligned without the network",)
     started = time.perf_counter()
     try:
         result = align_sequence(sequence.views, options, hypotheses, progress)
     except RegistrationError as err:
         # A sequence that does not align is a measured failure, not the end of a benchmark.
         failed = failed_alignment(sequence, name, time.perf_counter() - started,
-                                  sequence.notes + warnings + (str(err),))
+                                  sequence.notes + (str(err),))
         return dataclasses.replace(failed, read_seconds=read_seconds)
     measured = measure_alignment(sequence, result, name, seed,
-                                 sequence.notes + warnings + result.warnings, mesh)
+                                 sequence.notes + result.warnings, mesh)
     return dataclasses.replace(measured, read_seconds=read_seconds)
+
+
+def _no_hypotheses(view0: View, view1: View) -> list:
+    """No network pose for any pair: each is registered by FPFH + RANSAC."""
+    return []
 
 
 def default_options(seed: int = 0) -> AlignOptions:

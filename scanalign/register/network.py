@@ -45,8 +45,24 @@ FPFH + RANSAC had right and won 1). On a turntable `align` tries the common step
 
 
 def default_weights() -> Path:
-    """$SCANALIGN_WEIGHTS, else the weights shipped in weights_train/."""
-    return Path(os.environ.get(WEIGHTS_ENV, SHIPPED_WEIGHTS))
+    """$SCANALIGN_WEIGHTS (when set and not empty), else the weights shipped in weights_train/."""
+    return Path(os.environ.get(WEIGHTS_ENV) or SHIPPED_WEIGHTS)
+
+
+def require_weights(weights: Path | None) -> Path:
+    """The weights file to run: `weights`, else `default_weights()`. Raises InputError
+    when it is not a file, saying where its path came from (given, $SCANALIGN_WEIGHTS,
+    or the shipped weights)."""
+    path = Path(weights) if weights is not None else default_weights()
+    if path.is_file():
+        return path
+    if weights is None and not os.environ.get(WEIGHTS_ENV):
+        raise InputError(f"{path}: the shipped weights are missing; pass --weights or --pose none")
+    raise _missing_weights(path, "" if weights is not None else f" (from ${WEIGHTS_ENV})")
+
+
+def _missing_weights(path: Path, origin: str) -> InputError:
+    return InputError(f"{path}{origin}: {'not a file' if path.exists() else 'no such weights file'}")
 
 
 def refine_weights_for(weights: Path) -> Path:
@@ -94,15 +110,21 @@ class NetworkEstimate:
 
 
 class NetworkPoseEstimator:
-    """Loads the weights once; `estimate(view0, view1)` per pair."""
+    """Loads the weights once; `estimate(view0, view1)` per pair.
 
-    def __init__(self, weights: Path | None = None, device: str = "cpu"):
-        path = Path(weights) if weights is not None else default_weights()
+    refine: whether the refined pose will be asked for; without it the refined pose's
+    weights are neither looked for nor loaded, and its passes run on the first pose's.
+    """
+
+    def __init__(self, weights: Path | None = None, device: str = "cpu", refine: bool = True):
+        path = require_weights(weights)
         self.model = _load(path, device)
         self.size = _network_size(path, read_metadata(path))
-        self.refine_path = refine_weights_for(path)
+        self.refine_path = refine_weights_for(path) if refine else path
         self.refine_model = self.model
         if self.refine_path != path:
+            if not self.refine_path.is_file():
+                raise _missing_weights(self.refine_path, f" (from ${REFINE_WEIGHTS_ENV})")
             if _network_size(self.refine_path, read_metadata(self.refine_path)) != self.size:
                 raise InputError(f"{self.refine_path}: made for another network resolution than {path}")
             self.refine_model = _load(self.refine_path, device)

@@ -97,12 +97,21 @@ class TestBadInput:
         with pytest.raises(InputError, match="no such weights file, which net-3step need"):
             evaluate_pairs(pair_dataset, methods=["net-3step"], weights=tmp_path / "none.safetensors")
 
-    def test_default_methods_without_weights_leave_the_network_out(self, pair_dataset, tmp_path,
-                                                                   monkeypatch):
-        monkeypatch.setenv("SCANALIGN_WEIGHTS", str(tmp_path / "none.safetensors"))
+    def test_default_methods_without_the_shipped_weights_leave_the_network_out(self, pair_dataset,
+                                                                               tmp_path, monkeypatch):
+        from scanalign.register import network
+
+        monkeypatch.delenv(network.WEIGHTS_ENV, raising=False)
+        monkeypatch.setattr(network, "SHIPPED_WEIGHTS", tmp_path / "none.safetensors")
         ev = evaluate_pairs(pair_dataset, limit=1)
         assert not any(m.startswith("net") for m in ev.methods)
         assert "left out net-1step" in ev.warnings[0] and ev.records[0].flow is None
+
+    def test_weights_named_by_the_environment_but_missing_are_an_error(self, pair_dataset, tmp_path,
+                                                                        monkeypatch):
+        monkeypatch.setenv("SCANALIGN_WEIGHTS", str(tmp_path / "none.safetensors"))
+        with pytest.raises(InputError, match=r"none.safetensors \(from \$SCANALIGN_WEIGHTS\): no such"):
+            evaluate_pairs(pair_dataset, limit=1)
 
 
 def test_light_falls_back_to_the_manifest(pair_dataset, tmp_path):

@@ -168,3 +168,9 @@ def test_a_poses_report_of_another_sequence_is_refused(turntable, tiny_weights, 
     (tmp_path / "broken.json").write_text('{"views": [{"view": 0, "T_world_from_view": [[1, 0]]}]}')
     with pytest.raises(InputError, match="broken.json: not a readable poses report"):
         evaluate_poses(turntable, tmp_path / "broken.json")
+
+
+def test_missing_weights_are_an_error_not_another_pipeline(turntable, tmp_path, monkeypatch):
+    monkeypatch.setenv("SCANALIGN_WEIGHTS", str(tmp_path / "none.safetensors"))
+    with pytest.raises(InputError, match=r"none.safetensors \(from \$SCANALIGN_WEIGHTS\): no such weights"):
+        evaluate_sequence(turntable)

@@ -195,6 +195,34 @@ def test_the_shipped_weights_come_with_their_refinement_weights(monkeypatch):
     assert network.refine_weights_for(Path("elsewhere.safetensors")) == Path("elsewhere.safetensors")
 
 
+def test_missing_weights_are_named_with_where_their_path_came_from(tmp_path, monkeypatch):
+    missing = tmp_path / "none.safetensors"
+    monkeypatch.setenv(network.WEIGHTS_ENV, str(missing))
+    with pytest.raises(InputError, match=r"none.safetensors \(from \$SCANALIGN_WEIGHTS\): no such weights"):
+        NetworkPoseEstimator()
+    monkeypatch.setenv(network.WEIGHTS_ENV, str(tmp_path))
+    with pytest.raises(InputError, match=r"\(from \$SCANALIGN_WEIGHTS\): not a file"):
+        network.require_weights(None)
+    with pytest.raises(InputError, match=r"none.safetensors: no such weights file"):
+        network.require_weights(missing)   # given: no origin to name
+    # Set but empty is unset, as for $SCANALIGN_REFINE_WEIGHTS: the shipped weights.
+    monkeypatch.setenv(network.WEIGHTS_ENV, "")
+    assert network.require_weights(None) == network.SHIPPED_WEIGHTS
+    monkeypatch.setattr(network, "SHIPPED_WEIGHTS", missing)
+    with pytest.raises(InputError, match="the shipped weights are missing; pass --weights or --pose none"):
+        network.require_weights(None)
+
+
+def test_the_refinement_weights_are_not_looked_for_where_no_refined_pose_is_asked_for(tmp_path,
+                                                                                       monkeypatch):
+    first = _randomised(tmp_path / "first.safetensors", 0)
+    monkeypatch.setenv(network.REFINE_WEIGHTS_ENV, str(tmp_path / "none.safetensors"))
+    with pytest.raises(InputError, match=r"none.safetensors \(from \$SCANALIGN_REFINE_WEIGHTS\): no such"):
+        NetworkPoseEstimator(first)
+    estimator = NetworkPoseEstimator(first, refine=False)
+    assert estimator.refine_path == first and estimator.refine_model is estimator.model
+
+
 def test_align_batches_the_odometry_pairs(tiny_estimator):
     views = cached_turntable(4, 45)
     calls = []
