@@ -267,10 +267,26 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
 def loop_is_closed(pairs: Iterable, aligned_views: Iterable[int]) -> bool:
     """Whether a loop edge (pairs with kind, registered, pruned, source, target: a
     PairReport or a pair read back from a poses report) was registered and kept by the
-    pose graph between two of the aligned views."""
+    pose graph between two of the aligned views, and closes a cycle: its views are
+    joined by the other kept pairs too. (A loop edge beside a broken chain only
+    extends the chain: nothing checks it.)"""
     aligned = set(aligned_views)
-    return any(p.kind == "loop" and p.registered and not p.pruned and {p.source, p.target} <= aligned
-               for p in pairs)
+    kept = [p for p in pairs if p.registered and not p.pruned and {p.source, p.target} <= aligned]
+    return any(p.kind == "loop" and _joined(p.source, p.target, [q for q in kept if q is not p])
+               for p in kept)
+
+
+def _joined(a: int, b: int, pairs: Sequence) -> bool:
+    """Whether views a and b are connected through `pairs` (source, target each)."""
+    reached, frontier = {a}, [a]
+    while frontier:
+        view = frontier.pop()
+        for p in pairs:
+            for here, there in ((p.source, p.target), (p.target, p.source)):
+                if here == view and there not in reached:
+                    reached.add(there)
+                    frontier.append(there)
+    return b in reached
 
 
 # A pair's (source, target, kind).

@@ -27,6 +27,7 @@ from scanalign.pipeline import (
     AlignOutputs,
     align_sequence,
     check_outputs,
+    loop_is_closed,
     write_outputs,
 )
 from scanalign.preview import preview_image
@@ -263,12 +264,14 @@ class TestAlignSequence:
         # Views 3 and 5 swapped: 2 -> 3 and 5 -> 6 turn by 135 degrees and fail, 3 -> 4
         # and 4 -> 5 turn backwards, so the chained odometry comes nowhere near 360
         # degrees. The common 45-degree step still makes a full turn: the loop edge is
-        # registered, and the views beyond the broken link join view 0.
+        # registered, and the views beyond the broken link join view 0; it closes no
+        # cycle, so the loop is not called closed.
         views = list(cached_turntable(8, 45))
         views[3], views[5] = views[5], views[3]
         options = AlignOptions(register=RegisterOptions(fallback=False))
         result = align_sequence(views, options, pose_estimator=gt_estimator)
-        assert result.loop_closed
+        assert any(p.kind == "loop" and p.registered and not p.pruned for p in result.pairs)
+        assert not result.loop_closed
         assert result.aligned_views == (0, 1, 2, 6, 7)
         assert max(world_errors_deg(result, views).values()) < 1.0
         backwards = [w for w in result.warnings if "about the turntable axis" in w]
@@ -568,3 +571,23 @@ class TestCheckOutputs:
         (tmp_path / "out").mkdir()
         check_outputs(AlignOutputs(cloud=tmp_path / "out" / name), [source])
         check_outputs(AlignOutputs(cloud=tmp_path / "fused.ply"), [source])
+
+
+def test_a_loop_is_closed_only_by_a_kept_loop_edge_that_closes_a_cycle():
+    @dataclasses.dataclass
+    class Pair:
+        source: int
+        target: int
+        kind: str = "odometry"
+        registered: bool = True
+        pruned: bool = False
+
+    chain = [Pair(0, 1), Pair(1, 2), Pair(2, 3)]
+    assert loop_is_closed(chain + [Pair(3, 0, "loop")], range(4))
+    assert not loop_is_closed(chain, range(4))
+    assert not loop_is_closed(chain + [Pair(3, 0, "loop", pruned=True)], range(4))
+    # The chain broken at 1->2: the loop edge only extends 2->3 to 0->1.
+    broken = [chain[0], Pair(1, 2, registered=False), chain[2], Pair(3, 0, "loop")]
+    assert not loop_is_closed(broken, range(4))
+    # Views 1, 2 left out: the loop edge 3->0 joins nothing else.
+    assert not loop_is_closed(chain + [Pair(3, 0, "loop")], (0, 3))
