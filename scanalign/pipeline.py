@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -236,12 +236,13 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
         pairs, step, rechecked_loop = _loop_turntable(clouds, pairs, step, rechecked, len(views),
                                                       options, progress, tried_loop)
         rechecked += tuple(key for key in rechecked_loop if key not in rechecked)
+        pairs = _off_turntable(pairs, step, options.turntable)
         t_loop = clock.lap()
         graph = _optimise(views, pairs, clouds[0].size, options, progress)
         reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
                         for key, result in pairs)
         warnings = (_check_aligned(len(views), reports, graph, options)
-                    + _order_warnings(reports, step, options.turntable))
+                    + _order_warnings(reports, graph.T_world_from_view.keys(), step, options.turntable))
         if options.loop and len(views) < 3:
             warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
                          "the pair already registered",)
@@ -669,19 +670,51 @@ def _write_back(graph: GraphResult, T_world_from_view: dict[int, np.ndarray]) ->
             graph.pose_graph.nodes[i].pose = T_world_from_view[view]
 
 
-def _order_warnings(reports: Sequence[PairReport], step: CommonStep | None,
+def _off_turntable(pairs: list[_Pair], step: CommonStep | None,
+                   options: TurntableOptions | None) -> list[_Pair]:
+    """The pairs with those odometry pairs failed that passed their verdicts but that
+    no turntable makes: a pose off every whole number of common steps (forwards or
+    backwards) by more than twice the steps' agreement, as views out of order and a
+    wrong pose do. Only pairs that do not make one step forward are looked at, and only
+    on a step with a clear axis; views out of order but registered right turn by whole
+    steps, and stay (warned of by _order_warnings). Loop edges are the pose graph's to
+    judge: they are checked against the cycle they close."""
+    if step is None or options is None or not step.has_axis(options):
+        return pairs
+    checked = []
+    for key, result in pairs:
+        T = result.T_1_from_0
+        if key[2] == "odometry" and result.ok and not step.is_one_step(T):
+            off = step.whole_steps_off_deg(T)
+            if off > 2.0 * options.agree_deg:
+                result = _failed(result, f"{off:.1f}° from any whole number of "
+                                         f"{step.angle_deg():.1f}° turntable steps")
+        checked.append((key, result))
+    return checked
+
+
+def _failed(result: PairResult, reason: str) -> PairResult:
+    """The result with its best candidate's verdict failed for `reason`."""
+    best = result.best
+    verdict = replace(best.verdict, failures=best.verdict.failures + (reason,))
+    return replace(result, candidates=(replace(best, verdict=verdict),
+                                                   *result.candidates[1:]))
+
+
+def _order_warnings(reports: Sequence[PairReport], aligned: Iterable[int], step: CommonStep | None,
                     options: TurntableOptions | None) -> tuple[str, ...]:
-    """The kept odometry pairs that do not turn by about one common step: backwards,
-    or by several steps, as views out of turntable order or a missing view make them
-    (none for a step without a clear axis)."""
+    """The kept odometry pairs between `aligned` views that do not turn by about one
+    common step: backwards, or by several steps, as views out of turntable order or a
+    missing view make them (none for a step without a clear axis)."""
     if step is None or options is None or not step.has_axis(options):
         return ()
+    aligned = set(aligned)
     warnings = []
     for r in reports:
-        if r.kind != "odometry" or not r.registered or r.pruned:
+        if r.kind != "odometry" or not r.registered or r.pruned or not {r.source, r.target} <= aligned:
             continue
-        turn = step.turn_deg(r.T_target_from_source)
-        if not 0.5 < turn / step.angle_deg() < 1.5:
+        if not step.is_one_step(r.T_target_from_source):
+            turn = step.turn_deg(r.T_target_from_source)
             warnings.append(f"pair {r.source}->{r.target} turns {turn:.1f}° about the turntable "
                             f"axis, the common step {step.angle_deg():.1f}°: views out of order "
                             "or missing, or a wrong pose?")

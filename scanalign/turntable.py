@@ -90,6 +90,20 @@ class CommonStep:
         twist = 2.0 * np.degrees(np.arctan2(np.dot([x, y, z], axis), w))
         return float((twist + 180.0) % 360.0 - 180.0)  # the quaternion's sign: +-360 apart
 
+    def is_one_step(self, T: np.ndarray) -> bool:
+        """Whether the (4, 4) pose T turns about the axis by about one step forward
+        (between half a step and one and a half)."""
+        return 0.5 < self.turn_deg(T) / self.angle_deg() < 1.5
+
+    def whole_steps_off_deg(self, T: np.ndarray) -> float:
+        """How far (degrees) the (4, 4) pose T's rotation is from the nearest whole
+        number of steps, backwards or forwards: what any two views of one turntable
+        are apart, in whatever order they come."""
+        steps = int(np.ceil(180.0 / self.angle_deg()))
+        R_step = self.T[:3, :3]
+        return min(rotation_angle_deg(T[:3, :3] @ np.linalg.matrix_power(R_step, m).T)
+                   for m in range(-steps, steps + 1))
+
     def has_axis(self, options: TurntableOptions) -> bool:
         """Whether the step's rotation axis is well defined: not for a step of a few
         degrees (noise sets the axis) nor one near 180 degrees (either sense of the

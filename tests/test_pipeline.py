@@ -255,7 +255,11 @@ class TestAlignSequence:
         views, two_wrong = turntable4_with_two_wrong_pairs()
         options = AlignOptions(register=RegisterOptions(fallback=False))
         result = align_sequence(views, options, pose_estimator=two_wrong)
-        assert result.turntable_step.full_turn and result.loop_closed
+        assert result.turntable_step.full_turn
+        # 2 -> 3 fails its verdict after the repair: the loop edge stands in for it and
+        # closes no cycle.
+        assert [(p.source, p.target) for p in result.pairs if p.registered] == [(0, 1), (1, 2), (3, 0)]
+        assert not result.loop_closed
         assert result.rechecked == ((0, 1), (2, 3))
         assert len(result.aligned_views) == 4
         assert max(world_errors_deg(result, views).values()) < 1.0
@@ -274,9 +278,22 @@ class TestAlignSequence:
         assert not result.loop_closed
         assert result.aligned_views == (0, 1, 2, 6, 7)
         assert max(world_errors_deg(result, views).values()) < 1.0
+        # 3 -> 4 and 4 -> 5 turn backwards, but their views are left out: no word of them.
+        assert not [w for w in result.warnings if "about the turntable axis" in w]
+
+    def test_views_out_of_order_that_align_are_warned_of(self):
+        # Views 3 and 4 swapped: 2 -> 3 and 4 -> 5 turn by two steps, 3 -> 4 by one
+        # backwards; every pose is right, so every view aligns, with a warning per pair.
+        views = list(cached_turntable(8, 45))
+        views[3], views[4] = views[4], views[3]
+        options = AlignOptions(register=RegisterOptions(fallback=False))
+        result = align_sequence(views, options, pose_estimator=gt_estimator)
+        assert result.aligned_views == tuple(range(8))
+        assert max(world_errors_deg(result, views).values()) < 1.0
         backwards = [w for w in result.warnings if "about the turntable axis" in w]
-        assert [w.split(" turns ")[0] for w in backwards] == ["pair 3->4", "pair 4->5"]
-        assert all("turns -45.0°" in w for w in backwards)
+        assert [w.split(" turns ")[0] for w in backwards] == ["pair 2->3", "pair 3->4", "pair 4->5"]
+        turns = [float(w.split(" turns ")[1].split("°")[0]) for w in backwards]
+        assert turns == pytest.approx([90.0, -45.0, 90.0], abs=0.5)
 
     def test_a_sweep_that_barely_turns_closes_no_loop_and_warns_of_no_order(self):
         # Five views 1 degree apart: n steps come back near the start, but make no turn.
@@ -591,3 +608,30 @@ def test_a_loop_is_closed_only_by_a_kept_loop_edge_that_closes_a_cycle():
     assert not loop_is_closed(broken, range(4))
     # Views 1, 2 left out: the loop edge 3->0 joins nothing else.
     assert not loop_is_closed(chain + [Pair(3, 0, "loop")], (0, 3))
+
+
+def test_a_pair_that_no_turntable_makes_fails_and_one_out_of_order_stays():
+    from scanalign.geometry.transforms import axis_angle_to_matrix
+    from scanalign.pipeline import _off_turntable
+    from scanalign.register.icp import IcpResult
+    from scanalign.register.pair import Candidate, PairResult
+    from scanalign.register.verdict import Verdict
+    from scanalign.turntable import TurntableOptions, common_step
+
+    def turn(angle_deg, axis=(0.0, 1.0, 0.0)):
+        return make_transform(axis_angle_to_matrix(np.asarray(axis), np.radians(angle_deg)), np.zeros(3))
+
+    def passed(T):
+        icp = IcpResult(T, 0.9, 0.01, 0.02, lambda: np.eye(6))
+        return PairResult((Candidate("net", T, icp, Verdict(0.9, 0.3, 0.0, None, None, ())),), False)
+
+    poses = {(0, 1): turn(45.0), (1, 2): turn(-20.0) @ turn(60.0, (1.0, 0.0, 0.0)),
+             (2, 3): turn(-90.0), (3, 4): turn(45.0), (4, 5): turn(45.0)}
+    pairs = [((s, t, "odometry"), passed(T)) for (s, t), T in poses.items()]
+    step = common_step([turn(45.0)] * 3, 1.0)
+    checked = dict(_off_turntable(pairs, step, TurntableOptions()))
+    off = checked[(1, 2, "odometry")]
+    assert not off.ok and "from any whole number of 45.0° turntable steps" in off.best.verdict.summary
+    # Two steps backwards: views out of order, registered right; warned of, not failed.
+    assert all(checked[(s, t, "odometry")].ok for s, t in poses if (s, t) != (1, 2))
+    assert _off_turntable(pairs, None, TurntableOptions()) == pairs   # no step: nothing to judge by

@@ -134,3 +134,13 @@ def test_only_a_step_with_a_clear_axis_has_one():
     assert not common_step([step(1.0)] * 4, SIZE).has_axis(options)
     assert not common_step([step(0.0)] * 4, SIZE).has_axis(options)
     assert not common_step([step(179.0)] * 4, SIZE).has_axis(options)
+
+
+def test_a_pose_is_measured_against_every_whole_number_of_steps():
+    found = common_step([step(45.0)] * 4, SIZE)
+    assert found.is_one_step(step(45.0)) and not found.is_one_step(step(-90.0))
+    assert found.whole_steps_off_deg(step(-90.0)) == pytest.approx(0.0, abs=1e-6)   # backwards
+    assert found.whole_steps_off_deg(step(180.0)) == pytest.approx(0.0, abs=1e-6)
+    assert found.whole_steps_off_deg(step(-20.0)) == pytest.approx(20.0, abs=1e-6)
+    # A turn of a whole number of steps about another axis is no turntable's.
+    assert found.whole_steps_off_deg(step(90.0, axis=(1, 0, 0))) == pytest.approx(90.0, abs=1e-6)
