@@ -1,5 +1,5 @@
 """`python -m scanalign` (used by `torchrun -m scanalign train`)."""
 
-from scanalign.cli.main import app
+from scanalign.cli.entry import run
 
-app()
+run()

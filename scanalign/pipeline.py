@@ -828,8 +828,9 @@ class Provenance:
     the classical pipeline), the weights of the refined pose's passes and their sha256
     (None where no refined pose was asked for), and the options that change the result
     (deterministic: False where registration ran on Open3D's threads, whose result can
-    differ between runs); view_sha256: the sha256 of each depth file's pixels, by which
-    `eval --poses` tells a report of other scans."""
+    differ between runs; threads: align --threads, 0 for one per core, on which the
+    network's last bits depend); view_sha256: the sha256 of each depth file's pixels, by
+    which `eval --poses` tells a report of other scans."""
 
     scanalign: str
     input: str
@@ -849,13 +850,16 @@ class Provenance:
     refine_weights_sha256: str | None = None
     deterministic: bool = True
     view_sha256: tuple[str, ...] = ()
+    threads: int = 0
 
     @classmethod
     def of(cls, scans: Path, depth_files: Sequence[Path], pose: str, weights: Path | None,
            options: AlignOptions, depth_scale: float | None,
-           isolation: Isolation | None = None, refine_weights: Path | None = None) -> Provenance:
+           isolation: Isolation | None = None, refine_weights: Path | None = None,
+           threads: int = 0) -> Provenance:
         """depth_scale: a recording's (None for a sequence folder); isolation: what of each
-        view was kept (None: all); refine_weights: the refined pose's (None: not asked for)."""
+        view was kept (None: all); refine_weights: the refined pose's (None: not asked for);
+        threads: --threads as given."""
         from scanalign.net.weights import weights_sha256  # torch: only when asked
 
         def named(path: Path | None) -> tuple[str | None, str | None]:
@@ -866,7 +870,7 @@ class Provenance:
                    options.turntable is not None, options.joint is not None, options.fuse.voxel,
                    depth_scale, isolation.window if isolation else None,
                    bool(isolation and isolation.remove_plane), *named(refine_weights),
-                   options.deterministic, image_sha256s(depth_files))
+                   options.deterministic, image_sha256s(depth_files), threads)
 
 
 def check_outputs(outputs: AlignOutputs, inputs: Sequence[Path] = ()) -> None:

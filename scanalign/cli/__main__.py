@@ -1,5 +1,5 @@
 """`python -m scanalign.cli`, the same as `scanalign` and `python -m scanalign`."""
 
-from scanalign.cli.main import app
+from scanalign.cli.entry import run
 
-app()
+run()

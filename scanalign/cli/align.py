@@ -115,7 +115,7 @@ def align_command(
         result = align_sequence(views, options, estimator, ProgressCallback(progress))
     provenance = Provenance.of(scans, depth_files, pose.value, weights_used, options,
                                depth_scale if is_rgbd_recording(scans) else None, isolation,
-                               refine_used)
+                               refine_used, threads)
     write_outputs(result, views, outputs, provenance)
     _summary(result, time.monotonic() - started, outputs)
 

@@ -26,6 +26,7 @@ from rich.progress import (
 from rich.table import Table
 from rich.text import Text
 
+from scanalign.cli.entry import EXIT_INTERRUPTED
 from scanalign.errors import InputError, ScanalignError
 
 LOG_WIDTH = 160
@@ -78,7 +79,7 @@ def handle_errors(command: Callable) -> Callable:
         except KeyboardInterrupt as err:
             err_console.print(escape(str(err) or "interrupted"), highlight=False, soft_wrap=True,
                               emoji=False)
-            sys.exit(130)
+            sys.exit(EXIT_INTERRUPTED)
 
     return wrapper
 
@@ -147,7 +148,8 @@ JOINT_HELP = ("After the pose graph, refine each view by ICP against all its nei
               "(the views within 100 degrees of its view direction).")
 THREADS_HELP = ("Threads of the network, and for align the pairs registered at a time (0: one "
                 "per core). On a machine where other work holds cores, fewer are faster: a "
-                "waiting thread stalls the others. The result is the same.")
+                "waiting thread stalls the others. The network's last bits depend on the "
+                "thread count, so the same result every run needs the same count.")
 
 DEPTH_RANGE_HELP = ("Keep only what lies NEAR to FAR from the camera (camera z; metres for RGB-D "
                     "recordings, else the depth's units; either may be left out, as in :0.9): "
@@ -187,9 +189,13 @@ def parse_isolation(depth_range: str | None, remove_plane: bool):
 
 
 def use_threads(threads: int) -> None:
-    """Set torch's threads from --threads (0 keeps torch's default), or InputError."""
+    """Set torch's threads from --threads (0 keeps torch's default), or InputError; warn
+    of more threads than cores, which wait on each other."""
     if threads < 0:
         raise InputError(f"--threads {threads}: must be 0 (one per core) or more")
+    cores = os.cpu_count() or 1
+    if threads > cores:
+        warn(f"--threads {threads}: more than the {cores} cores; the threads will wait on each other")
     if threads:
         import torch
 

@@ -2,21 +2,45 @@
 
 from __future__ import annotations
 
+import sys
+
 import typer
 import typer.rich_utils
+from rich.markup import escape
 
 from scanalign import __version__
 from scanalign.cli import align, info, synth, train
 from scanalign.cli import eval as eval_cmd
-from scanalign.cli.common import LOG_WIDTH, writes_to_log
+from scanalign.cli.common import LOG_WIDTH, err_console, writes_to_log
 
 
 class ScanalignApp(typer.Typer):
-    """The app, whose help piped to a pager or a file is laid out as wide as the logs."""
+    """The app, whose help piped to a pager or a file is laid out as wide as the logs, and
+    whose usage errors (a missing argument, a value of the wrong type) are one line, as
+    every other error is: Typer's are a box of five or more."""
 
     def __call__(self, *args, **kwargs):
         _help_as_wide_as_logs()
-        return super().__call__(*args, **kwargs)
+        try:
+            code = super().__call__(*args, standalone_mode=False, **kwargs)
+        except typer.Abort:
+            sys.exit(1)
+        except Exception as err:
+            # Click's exceptions, by name: Typer ships its own copy of click (0.2x) or
+            # uses click itself (0.1x).
+            kinds = {kind.__name__ for kind in type(err).__mro__}
+            if "ClickException" not in kinds:
+                raise
+            if "NoArgsIsHelpError" in kinds:
+                typer.rich_utils.rich_format_error(err)   # the help, as Typer shows it
+            else:
+                context = getattr(err, "ctx", None)
+                command = context.command_path if context is not None else "scanalign"
+                err_console.print(f"[bold red]error:[/] {escape(err.format_message())} "
+                                  f"(see {escape(command)} --help)", highlight=False, soft_wrap=True,
+                                  emoji=False)
+            sys.exit(err.exit_code)
+        sys.exit(code if isinstance(code, int) else 0)
 
 
 def _help_as_wide_as_logs() -> None:

@@ -207,14 +207,27 @@ def test_threads_set_the_network_threads_and_a_negative_count_is_refused(sequenc
     try:
         torch.set_num_threads(2)
         result = _align(sequence, "-o", tmp_path / "c.ply", "--weights", tiny_weights,
-                        "--threads", "1")
+                        "--threads", "1", "--poses", tmp_path / "c.json")
         assert result.exit_code == 0, result.output
         assert torch.get_num_threads() == 1
+        # The network's last bits depend on it: the report says what it was.
+        assert json.loads((tmp_path / "c.json").read_text())["provenance"]["threads"] == 1
     finally:
         torch.set_num_threads(before)
     (tmp_path / "c.ply").unlink()
     _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--threads", "-1"),
                     "--threads -1: must be 0 (one per core) or more", tmp_path)
+
+
+def test_more_threads_than_cores_are_warned_of(sequence, tmp_path, monkeypatch):
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    before = torch.get_num_threads()
+    try:
+        result = _align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", "--threads", "64")
+    finally:
+        torch.set_num_threads(before)
+    assert result.exit_code == 0, result.output
+    assert "--threads 64: more than the 2 cores" in result.output
 
 
 def test_depth_scale_is_refused_for_a_sequence_folder(sequence, tmp_path):
