@@ -62,7 +62,9 @@ def require_weights(weights: Path | None) -> Path:
 
 
 def _missing_weights(path: Path, origin: str) -> InputError:
-    return InputError(f"{path}{origin}: {'not a file' if path.exists() else 'no such weights file'}")
+    problem = ("is a folder, not a weights file" if path.is_dir()
+               else "not a file" if path.exists() else "no such weights file")
+    return InputError(f"{path}{origin}: {problem}")
 
 
 def refine_weights_for(weights: Path) -> Path:

@@ -201,7 +201,7 @@ def test_missing_weights_are_named_with_where_their_path_came_from(tmp_path, mon
     with pytest.raises(InputError, match=r"none.safetensors \(from \$SCANALIGN_WEIGHTS\): no such weights"):
         NetworkPoseEstimator()
     monkeypatch.setenv(network.WEIGHTS_ENV, str(tmp_path))
-    with pytest.raises(InputError, match=r"\(from \$SCANALIGN_WEIGHTS\): not a file"):
+    with pytest.raises(InputError, match=r"\(from \$SCANALIGN_WEIGHTS\): is a folder, not a weights file"):
         network.require_weights(None)
     with pytest.raises(InputError, match=r"none.safetensors: no such weights file"):
         network.require_weights(missing)   # given: no origin to name
