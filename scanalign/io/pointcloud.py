@@ -26,8 +26,9 @@ import numpy as np
 import open3d as o3d
 
 from scanalign.errors import InputError
+from scanalign.geometry.transforms import is_rotation
 from scanalign.io.atomic import atomic_path, write_json
-from scanalign.io.files import stderr_silenced
+from scanalign.io.files import read_json_object, stderr_silenced
 
 if TYPE_CHECKING:
     from scanalign.pipeline import PairReport, Provenance
@@ -171,24 +172,59 @@ class PoseReport:
 
 
 def read_pose_report(path: Path) -> PoseReport:
-    """The poses report at `path`, or InputError naming it and what is wrong."""
+    """The poses report at `path`, or InputError naming it and what is wrong: not a JSON
+    object with a 'views' list, a view or pair entry without its keys, a view number
+    twice or outside 0..N-1 for N entries, a transform that is not a finite rigid 4x4."""
     path = Path(path)
+    report = read_json_object(path)
+
+    def bad(where: str, problem: str) -> InputError:
+        return InputError(f"{path}: {where}: {problem}")
+
+    views = report.get("views")
+    if not isinstance(views, list):
+        raise InputError(f"{path}: not a poses report (no 'views' list)")
+    poses, seen = {}, set()
+    for i, entry in enumerate(views):
+        where = f"views[{i}]"
+        if not isinstance(entry, dict) or "view" not in entry or "T_world_from_view" not in entry:
+            raise bad(where, "expected an object with 'view' and 'T_world_from_view'")
+        k = entry["view"]
+        if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < len(views):
+            raise bad(where, f"view {k!r} is not a number from 0 to {len(views) - 1}")
+        if k in seen:
+            raise bad(where, f"view {k} appears twice")
+        seen.add(k)
+        if entry["T_world_from_view"] is not None:
+            try:
+                poses[k] = _rigid(entry["T_world_from_view"])
+            except ValueError as err:
+                raise bad(f"view {k}", str(err)) from None
+    pairs = []
+    for i, p in enumerate(report.get("pairs", [])):
+        try:
+            source, target = int(p["source"]), int(p["target"])
+            kind, method = str(p["kind"]), str(p["method"])
+            registered, pruned = bool(p["registered"]), bool(p["pruned"])
+            rows = p["T_target_from_source"]
+        except (KeyError, TypeError, ValueError) as err:
+            raise bad(f"pairs[{i}]", f"not a pair entry ({err})") from None
+        try:
+            T = _rigid(rows)
+        except ValueError as err:
+            raise bad(f"pair {source}->{target}", str(err)) from None
+        pairs.append(ReportedPair(source, target, kind, method, registered, pruned, T))
+    made = report.get("provenance", {})
+    if not isinstance(made, dict):
+        raise bad("provenance", "expected an object")
+    window = made.get("depth_range")
     try:
-        report = json.loads(path.read_text())
-        poses = {int(entry["view"]): _matrix(entry["T_world_from_view"])
-                 for entry in report["views"] if entry["T_world_from_view"] is not None}
-        pairs = tuple(ReportedPair(int(p["source"]), int(p["target"]), str(p["kind"]), str(p["method"]),
-                                   bool(p["registered"]), bool(p["pruned"]),
-                                   _matrix(p["T_target_from_source"]))
-                      for p in report.get("pairs", []))
-        made = report.get("provenance", {})
-        window = made.get("depth_range")
         depth_range = None if window is None else tuple(None if x is None else float(x) for x in window)
-        return PoseReport(poses, len(report["views"]), str(report.get("world", "unknown")), pairs,
-                          depth_range, bool(made.get("remove_plane", False)),
-                          tuple(str(h) for h in made.get("view_sha256", ())))
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
-        raise InputError(f"{path}: not a readable poses report ({err})") from None
+    except (TypeError, ValueError):
+        raise bad("provenance", f"depth_range {window!r} is not [near, far]") from None
+    return PoseReport(poses, len(views), str(report.get("world", "unknown")), tuple(pairs),
+                      depth_range, bool(made.get("remove_plane", False)),
+                      tuple(str(h) for h in made.get("view_sha256", ())))
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:
@@ -196,10 +232,19 @@ def read_poses(path: Path) -> dict[int, np.ndarray]:
     return read_pose_report(path).T_world_from_view
 
 
-def _matrix(rows) -> np.ndarray:
-    T = np.array(rows, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"a pose is not a finite 4x4 matrix: {rows!r:.60}")
+def _rigid(rows) -> np.ndarray:
+    """The (4, 4) rigid transform `rows`; ValueError saying why not: not 4x4 numbers, not
+    finite, not a rotation (to the 10 digits a report keeps) with [0, 0, 0, 1] below."""
+    try:
+        T = np.array(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError("the transform is not a 4x4 matrix of numbers") from None
+    if T.shape != (4, 4):
+        raise ValueError(f"the transform has shape {T.shape}, not 4x4")
+    if not np.isfinite(T).all():
+        raise ValueError("the transform holds NaN or infinity")
+    if not is_rotation(T[:3, :3]) or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError("the transform is not rigid (a rotation and a translation)")
     return T
 
 

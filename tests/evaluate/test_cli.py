@@ -221,7 +221,7 @@ def test_a_poses_report_from_align_is_scored_without_aligning_again(turntable, t
                           ((pair_dataset, "--gt", "--poses", tmp_path / "poses.json"),
                            "--poses scores a sequence's poses report"),
                           ((turntable, "--gt", "--poses", tmp_path / "none.json"),
-                           "none.json: not a readable poses report")):
+                           "none.json: file is missing")):
         result = run(*args)
         assert result.exit_code == 2 and message in result.output, result.output
 

@@ -166,8 +166,37 @@ def test_a_poses_report_of_another_sequence_is_refused(turntable, tiny_weights, 
     with pytest.raises(InputError, match="nothing.json: aligns no view"):
         evaluate_poses(turntable, tmp_path / "nothing.json")
     (tmp_path / "broken.json").write_text('{"views": [{"view": 0, "T_world_from_view": [[1, 0]]}]}')
-    with pytest.raises(InputError, match="broken.json: not a readable poses report"):
+    with pytest.raises(InputError, match=r"broken.json: view 0: the transform has shape \(1, 2\), not 4x4"):
         evaluate_poses(turntable, tmp_path / "broken.json")
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda r: r["views"][0]["T_world_from_view"][0].__setitem__(0, 2.0),
+     "view 0: the transform is not rigid"),
+    (lambda r: r["views"][1]["T_world_from_view"][0].__setitem__(3, float("nan")),
+     "view 1: the transform holds NaN or infinity"),
+    (lambda r: r["views"][1].__setitem__("view", 0), r"views\[1\]: view 0 appears twice"),
+    (lambda r: r["views"][1].__setitem__("view", 9), r"views\[1\]: view 9 is not a number from 0 to 3"),
+    (lambda r: r["views"][2].pop("view"), r"views\[2\]: expected an object with 'view'"),
+    (lambda r: r.pop("views"), "not a poses report \\(no 'views' list\\)"),
+    (lambda r: r["pairs"][0]["T_target_from_source"][1].__setitem__(1, 3.0),
+     "pair 0->1: the transform is not rigid"),
+    (lambda r: r["pairs"][0].pop("kind"), r"pairs\[0\]: not a pair entry"),
+])
+def test_a_damaged_poses_report_is_named_with_its_entry_and_fault(turntable, tiny_weights, tmp_path,
+                                                                 damage, message):
+    _align_report(turntable, tiny_weights, tmp_path / "poses.json")
+    report = json.loads((tmp_path / "poses.json").read_text())
+    damage(report)
+    (tmp_path / "damaged.json").write_text(json.dumps(report))
+    with pytest.raises(InputError, match=f"damaged.json: {message}"):
+        evaluate_poses(turntable, tmp_path / "damaged.json")
+
+
+def test_a_poses_report_that_is_not_an_object_is_refused(turntable, tmp_path):
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(InputError, match="list.json: expected a JSON object"):
+        evaluate_poses(turntable, tmp_path / "list.json")
 
 
 def test_missing_weights_are_an_error_not_another_pipeline(turntable, tmp_path, monkeypatch):
