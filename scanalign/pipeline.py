@@ -242,7 +242,8 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
         reports = tuple(_report(key, result, clouds[0].size, key[:2] in graph.pruned)
                         for key, result in pairs)
         warnings = (_check_aligned(len(views), reports, graph, options)
-                    + _order_warnings(reports, graph.T_world_from_view.keys(), step, options.turntable))
+                    + _order_warnings(reports, graph.T_world_from_view.keys(), step, options.turntable)
+                    + _standstill_warnings(reports, clouds[0].size))
         if options.loop and len(views) < 3:
             warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
                          "the pair already registered",)
@@ -719,6 +720,22 @@ def _order_warnings(reports: Sequence[PairReport], aligned: Iterable[int], step:
                             f"axis, the common step {step.angle_deg():.1f}°: views out of order "
                             "or missing, or a wrong pose?")
     return tuple(warnings)
+
+
+STANDSTILL_DEG = 0.1
+STANDSTILL_SHIFT = 0.001
+"""A kept odometry pair that turns less (degrees) and moves less (fraction of the object
+size) than this did not move: the same view twice, or an object that did not turn (a
+sweep of 1-degree steps turns ten times as far)."""
+
+
+def _standstill_warnings(reports: Sequence[PairReport], size: float) -> tuple[str, ...]:
+    """The kept odometry pairs whose views are where each other's are."""
+    still = [r for r in reports if r.kind == "odometry" and r.registered and not r.pruned
+             and r.step_deg < STANDSTILL_DEG
+             and np.linalg.norm(r.T_target_from_source[:3, 3]) < STANDSTILL_SHIFT * size]
+    return tuple(f"pair {r.source}->{r.target} moved {r.step_deg:.2f}°: the same view twice, "
+                 "or the object did not turn between them?" for r in still)
 
 
 def _joint_warnings(joint: JointResult | None) -> tuple[str, ...]:

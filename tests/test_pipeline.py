@@ -635,3 +635,10 @@ def test_a_pair_that_no_turntable_makes_fails_and_one_out_of_order_stays():
     # Two steps backwards: views out of order, registered right; warned of, not failed.
     assert all(checked[(s, t, "odometry")].ok for s, t in poses if (s, t) != (1, 2))
     assert _off_turntable(pairs, None, TurntableOptions()) == pairs   # no step: nothing to judge by
+
+
+def test_views_that_did_not_move_are_warned_of():
+    views = cached_turntable(8, 45.0)
+    result = align_sequence([views[0], views[0], views[1], views[2]], pose_estimator=gt_estimator)
+    still = [w for w in result.warnings if "the same view twice" in w]
+    assert [w.split(" moved ")[0] for w in still] == ["pair 0->1"]
