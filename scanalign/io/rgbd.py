@@ -61,21 +61,39 @@ def read_intrinsic(path: Path) -> tuple[np.ndarray, int, int]:
 
 
 def read_trajectory_log(path: Path) -> list[np.ndarray]:
-    """Redwood .log: per frame a line 'i j n' then 4 rows of a camera-to-world 4x4 matrix."""
-    lines = [line.split() for line in read_text(path).splitlines() if line.strip()]
+    """Redwood .log: per frame a line 'i j n' (i the frame's number, counted up one by one
+    from the first block's) then 4 rows of a camera-to-world 4x4 matrix. InputError names
+    the line (of the file, blank lines counted) that is wrong."""
+    lines = [(number, line.split()) for number, line in enumerate(read_text(path).splitlines(), 1)
+             if line.strip()]
     if len(lines) % 5:
         raise InputError(f"{path}: expected blocks of 5 lines, got {len(lines)} lines")
-    poses = []
+    poses, first = [], None
     for start in range(0, len(lines), 5):
+        number, header = lines[start]
         try:
-            T = np.array([[float(v) for v in row] for row in lines[start + 1 : start + 5]])
-        except ValueError:
-            raise InputError(f"{path}: non-numeric pose at line {start + 2}") from None
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-            raise InputError(f"{path}: pose at line {start + 2} is not a 4x4 matrix")
+            frame = int(header[0])
+        except (IndexError, ValueError):
+            raise InputError(f"{path}: line {number}: expected 'i j n' (the frame's number first), "
+                             f"got {' '.join(header)!r:.40}") from None
+        first = frame if first is None else first
+        if frame != first + len(poses):
+            raise InputError(f"{path}: line {number}: frame {frame} where frame {first + len(poses)} "
+                             "comes next (poses must be in frame order)")
+        rows = []
+        for number, row in lines[start + 1:start + 5]:
+            try:
+                values = [float(v) for v in row]
+            except ValueError:
+                raise InputError(f"{path}: line {number}: non-numeric pose row "
+                                 f"{' '.join(row)!r:.40}") from None
+            if len(values) != 4 or not np.all(np.isfinite(values)):
+                raise InputError(f"{path}: line {number}: expected 4 finite numbers, got {len(values)}")
+            rows.append(values)
+        T = np.array(rows)
         if not is_rotation(T[:3, :3]) or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise InputError(f"{path}: pose at line {start + 2} is not a rigid transform "
-                             "(rotation and translation)")
+            raise InputError(f"{path}: pose of frame {frame} (line {lines[start + 1][0]}) is not a rigid "
+                             "transform (rotation and translation)")
         poses.append(T)
     return poses
 
@@ -117,12 +135,17 @@ def read_rgbd_recording(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) 
     if not depths:
         raise InputError(f"{folder / 'depth'}: holds no depth images")
     if len(colors) != len(depths):
-        raise InputError(f"{folder}: {len(colors)} colour images but {len(depths)} depth images")
+        lonely = _unpaired(colors, depths) or _unpaired(depths, colors)
+        raise InputError(f"{folder}: {len(colors)} colour images but {len(depths)} depth images"
+                         + (f"; {lonely} has no partner" if lonely else ""))
     for color, depth in zip(colors, depths):
         if color.stem != depth.stem:  # a frame missing on one side shifts every later pair
             raise InputError(f"{color}: paired with {depth}, whose name differs (colour and "
                              "depth frames must carry the same names)")
     logs = sorted(folder.glob("*.log"))
+    if len(logs) > 1:
+        raise InputError(f"{folder}: holds {len(logs)} trajectory .log files "
+                         f"({', '.join(p.name for p in logs)}); which is the ground truth? Keep one")
     poses = read_trajectory_log(logs[0]) if logs else None
     if poses is not None and len(poses) != len(depths):
         raise InputError(f"{logs[0]}: {len(poses)} poses for {len(depths)} frames")
@@ -131,6 +154,12 @@ def read_rgbd_recording(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE) 
         views.append(_read_frame(color_path, depth_path, K, (width, height), depth_scale,
                                  None if poses is None else poses[i]))
     return views
+
+
+def _unpaired(frames: list[Path], others: list[Path]) -> Path | None:
+    """The first of `frames` with no frame of its name among `others`."""
+    names = {p.stem for p in others}
+    return next((p for p in frames if p.stem not in names), None)
 
 
 def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,

@@ -40,7 +40,7 @@ def test_frames_are_ordered_by_number_not_by_text(tmp_path):
 def test_a_scaled_trajectory_pose_is_refused(tmp_path):
     scaled = make_transform(2.0 * np.eye(3), [0, 0, 0])
     folder = _recording(tmp_path, ["0.png", "1.png"], [np.eye(4), scaled])
-    with pytest.raises(InputError, match=r"trajectory.log: pose at line 7 is not a rigid transform"):
+    with pytest.raises(InputError, match=r"trajectory.log: pose of frame 1 \(line 7\) is not a rigid"):
         read_rgbd_recording(folder)
 
 
@@ -104,3 +104,45 @@ def test_a_trajectory_that_is_not_text_is_refused(tmp_path):
     (folder / "trajectory.log").write_bytes(bytes(range(128, 256)))
     with pytest.raises(InputError, match="trajectory.log: not a text file"):
         read_rgbd_recording(folder)
+
+
+def test_a_damaged_trajectory_line_is_named_by_its_line_in_the_file(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png"], [np.eye(4), np.eye(4)])
+    lines = (folder / "trajectory.log").read_text().splitlines()
+    lines[2] = "0 1 x 0"   # the second row of frame 0's matrix
+    (folder / "trajectory.log").write_text("\n" + "\n".join(lines) + "\n")   # and a blank first line
+    with pytest.raises(InputError, match=r"trajectory.log: line 4: non-numeric pose row"):
+        read_rgbd_recording(folder)
+
+
+def test_trajectory_frames_out_of_order_are_refused(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png", "2.png"], [np.eye(4)] * 3)
+    text = (folder / "trajectory.log").read_text().replace("1 1 3", "2 2 3", 1)
+    (folder / "trajectory.log").write_text(text)
+    with pytest.raises(InputError, match=r"trajectory.log: line 6: frame 2 where frame 1 comes next"):
+        read_rgbd_recording(folder)
+
+
+def test_two_trajectories_are_refused(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png"], [np.eye(4), np.eye(4)])
+    (folder / "other.log").write_text((folder / "trajectory.log").read_text())
+    with pytest.raises(InputError, match=r"holds 2 trajectory .log files \(other.log, trajectory.log\)"):
+        read_rgbd_recording(folder)
+
+
+def test_a_missing_colour_frame_is_named(tmp_path):
+    folder = _recording(tmp_path, ["0.png", "1.png", "2.png"])
+    (folder / "color" / "1.png").unlink()
+    with pytest.raises(InputError, match=r"2 colour images but 3 depth images; .*depth/1.png has no partner"):
+        read_rgbd_recording(folder)
+
+
+def test_a_recording_without_its_colour_folder_is_named_so(tmp_path):
+    from scanalign.io.rgbd import read_scans
+
+    folder = _recording(tmp_path, ["0.png", "1.png"])
+    for frame in (folder / "color").iterdir():
+        frame.unlink()
+    (folder / "color").rmdir()
+    with pytest.raises(InputError, match="has depth/ but no color/: an RGB-D recording needs both"):
+        read_scans(folder)
