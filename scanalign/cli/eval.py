@@ -72,12 +72,15 @@ def eval_command(
     RRE, recall per light mode and step size for pairs; ATE, loop drift and distance to the
     mesh for a sequence (an RGB-D recording: against its trajectory, no mesh), aligned with
     align's options --pose, --loop, --skip-edges, --turntable, --joint (sequences only)."""
+    if not gt:
+        raise InputError("eval compares with the ground truth: pass --gt")
+    if not path.exists():
+        raise InputError(f"{path}: does not exist")
+    # torch and Open3D come with these (4 s): after the checks that need neither.
     from scanalign.evaluate.run import evaluate_path, tables, write_outputs
     from scanalign.evaluate.sequences import AlignChoice
     from scanalign.io.outputs import check_output_paths, check_suffixes, input_files
 
-    if not gt:
-        raise InputError("eval compares with the ground truth: pass --gt")
     depth_scale = check_depth_scale(path, depth_scale)
     isolation = parse_isolation(depth_range, remove_plane)
     use_threads(threads)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.table import Table
@@ -20,7 +20,9 @@ from scanalign.cli.common import (
     warn,
 )
 from scanalign.errors import InputError
-from scanalign.io.describe import PathSummary, depth_span, describe
+
+if TYPE_CHECKING:
+    from scanalign.io.describe import PathSummary
 
 
 @handle_errors
@@ -46,6 +48,9 @@ def info_command(
     if path.is_file():
         raise InputError(f"{path}: is a file; info reads a sequence, pair scene, dataset or "
                          "recording folder, or a .safetensors weights file")
+    # Open3D comes with it (1.6 s): loaded when info describes scans, not at every command's start.
+    from scanalign.io.describe import describe
+
     summary = describe(path, check_depth_scale(path, depth_scale), isolation)
     console.print(f"[bold]{summary.path}[/]: {summary.kind}")
     if summary.kind == "dataset":
@@ -134,6 +139,8 @@ def _split_settings(entry: dict) -> str:
 
 def _print_views(summary: PathSummary) -> None:
     first = summary.views[0]
+    from scanalign.io.describe import depth_span
+
     lo, hi = depth_span(summary)
     console.print(f"  views: {len(summary.views)}, resolution {first.width}x{first.height}, "
                   f"depth {lo:.3f} .. {hi:.3f}")
