@@ -804,8 +804,12 @@ def _fuse(views, poses: dict[int, np.ndarray], options: AlignOptions, progress):
     ids = sorted(poses)
     progress("fuse", 0, 1, f"{len(ids)} views")
     cloud = fuse_views([views[k] for k in ids], [poses[k] for k in ids], options.fuse, ids)
-    mesh = poisson_mesh(cloud, options.mesh) if options.mesh is not None else None
     progress("fuse", 1, 1, f"{len(cloud.points)} points")
+    if options.mesh is None:
+        return cloud, None
+    progress("mesh", 0, 1, "Poisson reconstruction")   # seconds: a stage of its own
+    mesh = poisson_mesh(cloud, options.mesh)
+    progress("mesh", 1, 1, f"{len(mesh.triangles)} triangles")
     return cloud, mesh
 
 

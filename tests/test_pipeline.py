@@ -537,8 +537,11 @@ class TestOutputs:
 
     def test_mesh_output(self, tmp_path):
         views = cached_turntable(4, 90)
+        calls = []
         result = align_sequence(views, AlignOptions(mesh=MeshOptions(depth=6)),
-                                pose_estimator=gt_estimator)
+                                pose_estimator=gt_estimator, progress=lambda *call: calls.append(call))
+        # The Poisson reconstruction takes seconds: it has a stage of its own, after fusion.
+        assert [c[0] for c in calls][-3:] == ["fuse", "mesh", "mesh"]
         outputs = AlignOutputs(cloud=tmp_path / "c.ply", mesh=tmp_path / "m.ply")
         write_outputs(result, views, outputs)
         mesh = trimesh.load(tmp_path / "m.ply")

@@ -91,7 +91,7 @@ def align_command(
     from scanalign.turntable import TurntableOptions
 
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
-        raise InputError(f"--voxel {voxel}: must be positive (a size in scene units)")
+        raise InputError(f"--voxel {voxel}: must be positive and finite (a size in scene units)")
     depth_scale = check_depth_scale(scans, depth_scale)
     isolation = parse_isolation(depth_range, remove_plane)
     use_threads(threads)

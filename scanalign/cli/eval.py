@@ -86,7 +86,9 @@ def eval_command(
     use_threads(threads)
     check_suffixes({"JSON": (json_path, ".json"), "markdown": (markdown, ".md"), "plot": (plot, ".png")})
     check_output_paths([json_path, markdown, plot], input_files(path) + ([poses] if poses else []))
-    names = [m.strip() for m in methods.split(",") if m.strip()] if methods else None
+    names = [m.strip() for m in methods.split(",") if m.strip()] if methods is not None else None
+    if names == []:
+        raise InputError(f"--methods {methods!r}: names no method (leave it out for all of them)")
     with make_progress() as progress:
         evaluation = evaluate_path(path, split, names, weights, limit, seed,
                                    ProgressCallback(progress), depth_scale, poses,

@@ -116,6 +116,8 @@ def evaluate_pairs(dataset_root: Path, split: str = "test", methods: Sequence[st
     root = Path(dataset_root)
     if not root.is_dir():
         raise InputError(f"{root}: not a folder")
+    if split not in SPLITS:
+        raise InputError(f"--split {split}: a dataset's splits are {' and '.join(SPLITS)}")
     scenes = list_scenes(root, split)
     if not scenes:
         raise InputError(f"{root / split}: holds no pair scenes (00000/, 00001/, ...)")

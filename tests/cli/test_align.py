@@ -184,7 +184,8 @@ def test_the_same_output_twice_is_named(sequence, tmp_path):
 
 
 @pytest.mark.parametrize("option, value", [("--voxel", "-1"), ("--voxel", "0"), ("--voxel", "nan"),
-                                           ("--depth-scale", "-5"), ("--depth-scale", "inf")])
+                                           ("--voxel", "inf"), ("--depth-scale", "-5"),
+                                           ("--depth-scale", "inf")])
 def test_bad_numbers(sequence, tmp_path, option, value):
     _expect_refusal(_align(sequence, "-o", tmp_path / "c.ply", "--pose", "none", option, value),
                     f"{option} {float(value)}: must be positive", tmp_path)

@@ -322,3 +322,8 @@ def test_a_full_disk_while_writing_the_plot_leaves_no_report(turntable, tmp_path
     printed = " ".join(result.output.split())
     assert f"{tmp_path / 'e.png'}: could not be written: No space left on device" in printed
     assert "Traceback" not in result.output and list(tmp_path.iterdir()) == []
+
+
+def test_methods_that_name_no_method_are_refused(pair_dataset):
+    result = run(pair_dataset, "--gt", "--methods", " , ")
+    assert result.exit_code == 2 and "names no method" in result.output, result.output

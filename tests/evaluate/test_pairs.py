@@ -89,6 +89,10 @@ class TestBadInput:
         with pytest.raises(InputError, match="train: holds no pair scenes"):
             evaluate_pairs(pair_dataset, split="train")
 
+    def test_a_split_that_no_dataset_has_is_named(self, pair_dataset):
+        with pytest.raises(InputError, match="--split foo: a dataset's splits are train and test"):
+            evaluate_pairs(pair_dataset, split="foo")
+
     def test_unknown_method(self, pair_dataset):
         with pytest.raises(InputError, match="unknown method.*nope"):
             evaluate_pairs(pair_dataset, methods=["nope"])
