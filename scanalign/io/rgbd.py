@@ -177,7 +177,7 @@ def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
     from scanalign.isolate import isolate_views  # Open3D: loaded only when asked for
 
     views, notes = isolate_views(sequence.views, isolation)
-    return dataclasses.replace(sequence, views=views, notes=notes)
+    return dataclasses.replace(sequence, views=views, notes=sequence.notes + notes)
 
 
 def _read_frame(color_path, depth_path, K, size, depth_scale, T_world_from_cam) -> View:

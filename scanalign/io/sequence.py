@@ -52,4 +52,14 @@ def read_sequence(folder: Path) -> Sequence:
                 f"view {ids[0]}'s {size[1]}x{size[0]}"
             )
     mesh = folder / "object.ply"
-    return Sequence(views, ids, folder, mesh if mesh.is_file() else None)
+    return Sequence(views, ids, folder, mesh if mesh.is_file() else None, _renumbering(ids))
+
+
+def _renumbering(ids: list[int]) -> tuple[str, ...]:
+    """A note when the folder's view numbers skip: the reports number views by position."""
+    moved = [(position, k) for position, k in enumerate(ids) if position != k]
+    if not moved:
+        return ()
+    named = ", ".join(f"view {position} is depth{k}.png" for position, k in moved[:3])
+    return (f"view numbers skip ({len(ids)} views, the last depth{ids[-1]}.png): messages and "
+            f"reports number the views by position ({named}{', ...' if len(moved) > 3 else ''})",)

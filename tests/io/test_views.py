@@ -105,7 +105,17 @@ def test_views_are_ordered_by_number_not_text(tmp_path, sphere):
     for k in (10, 9, 2):
         write_view(tmp_path, k, sphere)
     assert list_view_ids(tmp_path) == [2, 9, 10]
-    assert read_sequence(tmp_path).view_ids == [2, 9, 10]
+    sequence = read_sequence(tmp_path)
+    assert sequence.view_ids == [2, 9, 10]
+    # Messages number views by position: the reader says so, naming the files.
+    assert len(sequence.notes) == 1
+    assert "view 0 is depth2.png, view 1 is depth9.png, view 2 is depth10.png" in sequence.notes[0]
+
+
+def test_views_numbered_from_0_without_a_gap_need_no_note(tmp_path, sphere):
+    for k in (0, 1, 2):
+        write_view(tmp_path, k, sphere)
+    assert read_sequence(tmp_path).notes == ()
 
 
 def test_writer_leaves_no_temporary_files(tmp_path, sphere):
