@@ -47,7 +47,7 @@ from scanalign.evaluate.sequences import SequenceEvaluation, default_options, ev
 from scanalign.evaluate.targets import benchmark_targets, targets_table
 from scanalign.io.dataset import list_scenes
 from scanalign.io.paths import readable
-from scanalign.register.network import refine_weights_for
+from scanalign.register.network import refine_weights_for, require_weights
 from scanalign.synth import PairOptions, Realism, render_dataset, render_sequence
 
 SENSOR = Realism(depth_noise=0.008, grazing_deg=70.0, dropout=0.05)
@@ -179,8 +179,7 @@ def _check_sequence(folder: Path, seed: int, size: tuple[int, int], realism: Rea
 
 def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
     """Render (if missing), then evaluate the pairs and align every sequence."""
-    if config.weights is not None and not Path(config.weights).is_file():
-        raise InputError(f"{config.weights}: no such weights file")
+    require_weights(config.weights)   # before an hour's work that needs them
     render(config, progress)
     start = time.perf_counter()
     # a folder may hold more scenes from an earlier, larger run: take this run's
@@ -203,9 +202,9 @@ def run_benchmark(config: BenchmarkConfig, progress=None) -> BenchmarkResult:
     by_kind = {kind: _scanalign_and_classical(config, kind, progress) for kind in SEQUENCE_KINDS[1:]}
     seconds_sequences = time.perf_counter() - middle
     estimator, _ = load_network(config.weights)
-    steps = {kind: () if estimator is None else tuple(
-        step for folder, *_ in sequence_folders(config, kind) for step in network_steps(folder, estimator))
-        for kind in SEQUENCE_KINDS[:2]}
+    steps = {kind: tuple(step for folder, *_ in sequence_folders(config, kind)
+                         for step in network_steps(folder, estimator))
+             for kind in SEQUENCE_KINDS[:2]}
     return BenchmarkResult(pairs, tuple(sequences), steps["clean"], middle - start, seconds_sequences,
                            by_kind["sensor"], by_kind["sensor-large"], steps["sensor"],
                            by_kind["large"])
@@ -246,10 +245,8 @@ def command_line(config: BenchmarkConfig) -> str:
     return shlex.join(args)
 
 
-def weights_text(weights: str | None) -> str:
+def weights_text(weights: Path) -> str:
     """Which weights made the figures: the first poses' and the refined pose's passes'."""
-    if not weights:
-        return "weights none"
     refine = refine_weights_for(Path(weights))
     # readable: the shipped refinement weights resolve to an absolute path.
     passes = "the same" if refine == Path(weights) else str(readable(refine))
@@ -258,9 +255,11 @@ def weights_text(weights: str | None) -> str:
 
 def write_results(config: BenchmarkConfig, result: BenchmarkResult) -> str:
     """results.md, results.json and recall.png in `config.out`; returns the markdown."""
-    header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(result.sequences)} "
-              f"sequences ({_size_text(config.size)}, seed {config.seed}, "
-              f"{weights_text(result.pairs.weights)}).\n\nReproduce: `{command_line(config)}`\n")
+    folders = {e.folder for e in result.sequences}
+    header = (f"Benchmark: {len(result.pairs.records)} test pairs, {len(folders)} "
+              f"sequence{'s' if len(folders) != 1 else ''} ({_size_text(config.size)}, seed {config.seed}, "
+              f"{weights_text(readable(require_weights(config.weights)))}).\n\n"
+              f"Reproduce: `{command_line(config)}`\n")
     targets = benchmark_targets(result.pairs.records, result.sequences, result.network_steps,
                                 result.large_sequences, _size_text(config.large_size))
     tables = [targets_table(targets), *pair_tables(result.pairs)]

@@ -49,7 +49,7 @@ from scanalign.register.network import (
     REFINED,
     NetworkEstimate,
     NetworkPoseEstimator,
-    default_weights,
+    require_weights,
 )
 from scanalign.scan import View
 
@@ -61,11 +61,12 @@ MIN_SIFT_MATCHES = 6
 MIN_RANSAC_INLIERS = 4
 
 
-def load_network(weights: Path | None) -> tuple[NetworkPoseEstimator | None, Path]:
-    """(the network, or None when there is no weights file, and the path looked at);
-    weights None: $SCANALIGN_WEIGHTS or the shipped weights."""
-    path = readable(Path(weights) if weights is not None else default_weights())
-    return (NetworkPoseEstimator(path) if path.is_file() else None), path
+def load_network(weights: Path | None, refine: bool = True) -> tuple[NetworkPoseEstimator, Path]:
+    """(the network, its weights file): `weights`, else $SCANALIGN_WEIGHTS, else the
+    shipped weights; InputError as `require_weights` where that file is not there.
+    refine: the refined pose's weights are loaded too."""
+    path = readable(require_weights(weights))
+    return NetworkPoseEstimator(path, refine=refine), path
 
 
 class MethodFailure(Exception):
@@ -132,11 +133,13 @@ class PairContext:
 @dataclass(frozen=True)
 class Method:
     """name: as in --methods; estimate(context) -> T_1_from_0 (4, 4), raising on failure;
-    needs_network: it uses Flow2PoseNet."""
+    needs_network: it uses Flow2PoseNet; needs_refinement: the refined pose too (its
+    passes may run on weights of their own)."""
 
     name: str
     estimate: Callable[[PairContext], np.ndarray]
     needs_network: bool = False
+    needs_refinement: bool = False
 
 
 @dataclass(frozen=True)
@@ -237,11 +240,12 @@ def sift_ransac(view0: View, view1: View, size: float, seed: int) -> np.ndarray:
 
 
 def _registry() -> dict[str, Method]:
-    methods = [Method(f"net-{name}", _network_pose(name), True) for name in NETWORK_POSES]
-    methods += [Method(f"{m.name}+icp", _then_icp(m.estimate), True) for m in list(methods)]
+    methods = [Method(f"net-{name}", _network_pose(name), True, name == REFINED) for name in NETWORK_POSES]
+    methods += [Method(f"{m.name}+icp", _then_icp(m.estimate), True, m.needs_refinement)
+                for m in list(methods)]
     methods += [Method(f"net-{name}{FLIP_AVERAGED_SUFFIX}", _network_pose(name, ALL_FLIPS), True)
                 for name in FLIP_AVERAGED_POSES]
-    methods.append(Method("scanalign", _scanalign, True))
+    methods.append(Method("scanalign", _scanalign, True, True))   # the refined pose, last
     methods += [Method("fpfh-ransac+icp", _then_icp(_fpfh)), Method("icp", _then_icp(_identity)),
                 Method("sift-ransac", _sift), Method("sift-ransac+icp", _then_icp(_sift))]
     return {m.name: m for m in methods}

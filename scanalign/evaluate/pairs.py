@@ -35,10 +35,11 @@ from scanalign.evaluate.summary import GroupSummary, summarise
 from scanalign.geometry.transforms import relative_pose, rotation_angle_deg
 from scanalign.io.dataset import SPLITS, list_scenes, scene_info
 from scanalign.io.pairs import read_pair
+from scanalign.io.paths import readable
 from scanalign.io.views import read_view_meta
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import deterministic_open3d
-from scanalign.register.network import WEIGHTS_ENV, NetworkPoseEstimator
+from scanalign.register.network import WEIGHTS_ENV, NetworkPoseEstimator, default_weights
 from scanalign.scan import PairScene
 
 Progress = Callable[[str, int, int, str], None]
@@ -168,16 +169,15 @@ def select_methods(names: Sequence[str] | None, weights: Path | None):
     needing = [m.name for m in methods if m.needs_network]
     if not needing:
         return methods, None, None, []
-    estimator, path = load_network(weights)
-    if estimator is not None:
-        return methods, estimator, str(path), []
-    from_env = weights is None and bool(os.environ.get(WEIGHTS_ENV))
-    if names or weights is not None or from_env:
-        origin = f" (from ${WEIGHTS_ENV})" if from_env else ""
-        raise InputError(f"{path}{origin}: no such weights file, which {', '.join(needing)} need "
-                         f"(give --weights or set ${WEIGHTS_ENV})")
-    warning = f"{path}: no weights file; left out {', '.join(needing)}"
-    return [m for m in methods if not m.needs_network], None, None, [warning]
+    asked = names or weights is not None or os.environ.get(WEIGHTS_ENV)
+    if not asked and not default_weights().is_file():
+        warning = f"{readable(default_weights())}: no weights file; left out {', '.join(needing)}"
+        return [m for m in methods if not m.needs_network], None, None, [warning]
+    try:
+        estimator, path = load_network(weights, refine=any(m.needs_refinement for m in methods))
+    except InputError as err:
+        raise InputError(f"{err}, which {', '.join(needing)} need") from None
+    return methods, estimator, str(path), []
 
 
 def evaluate_pair(pair: PairScene, methods: Sequence[Method],

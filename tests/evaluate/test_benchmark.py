@@ -29,6 +29,9 @@ def test_toy_benchmark(tmp_path, capsys):
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "python -m scanalign.evaluate.benchmark --out" in printed
+    # The sequences' weights, though no pair method here needs them; each folder once,
+    # whatever the pipelines that align it.
+    assert printed.startswith("Benchmark: 2 test pairs, 1 sequence (64x48, seed 0, weights weights_train/")
     assert "| icp |" in printed and "| 4x90-00 |" in printed
     assert "Turntable sequences: time of each stage" in printed
     # The ablation without the joint refinement, in the tables beside align's default.
@@ -122,7 +125,6 @@ def test_large_sets_time_each_stage_and_decide_the_time_target(tmp_path, capsys)
 
 def test_the_header_names_the_weights_of_the_refinement_passes(monkeypatch):
     monkeypatch.delenv(network.REFINE_WEIGHTS_ENV, raising=False)
-    assert weights_text(None) == "weights none"
     assert weights_text("mine.safetensors") == "weights mine.safetensors, refinement passes the same"
     monkeypatch.chdir(network.SHIPPED_WEIGHTS.parents[1])  # the repository
     shipped = weights_text(str(network.SHIPPED_WEIGHTS))

@@ -97,6 +97,16 @@ class TestBadInput:
         with pytest.raises(InputError, match="unknown method.*nope"):
             evaluate_pairs(pair_dataset, methods=["nope"])
 
+    def test_refinement_weights_are_needed_only_by_the_methods_that_refine(self, pair_dataset,
+                                                                          tiny_weights, tmp_path,
+                                                                          monkeypatch):
+        monkeypatch.setenv("SCANALIGN_REFINE_WEIGHTS", str(tmp_path / "none.safetensors"))
+        ev = evaluate_pairs(pair_dataset, methods=["net-3step"], weights=tiny_weights, limit=1)
+        assert list(ev.methods) == ["net-3step"]
+        for refining in ("net-refined+icp", "scanalign"):
+            with pytest.raises(InputError, match=r"SCANALIGN_REFINE_WEIGHTS\): no such weights file, which"):
+                evaluate_pairs(pair_dataset, methods=[refining], weights=tiny_weights, limit=1)
+
     def test_named_network_method_without_weights(self, pair_dataset, tmp_path):
         with pytest.raises(InputError, match="no such weights file, which net-3step need"):
             evaluate_pairs(pair_dataset, methods=["net-3step"], weights=tmp_path / "none.safetensors")
