@@ -40,6 +40,15 @@ def is_rotation(R: np.ndarray, atol: float = 1e-4) -> bool:
     return bool(np.allclose(R @ R.T, np.eye(3), atol=atol) and np.linalg.det(R) > 0)
 
 
+def is_rigid(T: np.ndarray) -> bool:
+    """Whether a finite (4, 4) matrix is a rigid transform: a proper rotation (to 1e-4,
+    or to what 10 significant digits of its largest entry leave, as a file that keeps
+    that many does) and a translation, with [0, 0, 0, 1] below."""
+    largest = float(np.abs(T).max())
+    atol = max(1e-4, 10.0 ** (np.floor(np.log10(largest)) - 8)) if largest > 0 else 1e-4
+    return is_rotation(T[:3, :3], atol) and bool(np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=atol))
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a rotation in degrees, by atan2(||u||, tr - 1) (stable near 0 and 180)."""
     u = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])

@@ -26,7 +26,7 @@ import numpy as np
 import open3d as o3d
 
 from scanalign.errors import InputError
-from scanalign.geometry.transforms import is_rotation
+from scanalign.geometry.transforms import is_rigid
 from scanalign.io.atomic import atomic_path, write_json
 from scanalign.io.files import read_json_object, stderr_silenced
 
@@ -172,59 +172,86 @@ class PoseReport:
 
 
 def read_pose_report(path: Path) -> PoseReport:
-    """The poses report at `path`, or InputError naming it and what is wrong: not a JSON
-    object with a 'views' list, a view or pair entry without its keys, a view number
-    twice or outside 0..N-1 for N entries, a transform that is not a finite rigid 4x4."""
+    """The poses report at `path`, or InputError naming it, the entry and what is wrong:
+    not a JSON object with a 'views' list, an entry without its keys or with a value of
+    the wrong type, a view number twice or outside 0..N-1 for N entries, a transform that
+    is not a finite rigid 4x4. (Which views a pair may name is the sequence's to say.)"""
     path = Path(path)
     report = read_json_object(path)
+    try:
+        views = _entries(report, "views", required=True)
+        poses = _view_poses(views)
+        pairs = tuple(_pair(p, i) for i, p in enumerate(_entries(report, "pairs")))
+        made = report.get("provenance", {})
+        if not isinstance(made, dict):
+            raise ValueError("provenance: expected an object")
+        window = made.get("depth_range")
+        if window is not None and not (isinstance(window, list) and len(window) == 2
+                                       and all(_is_number(x) or x is None for x in window)):
+            raise ValueError(f"provenance: depth_range {window!r} is not [near, far]")
+        hashes = made.get("view_sha256", [])
+        if not isinstance(hashes, list) or not all(isinstance(h, str) for h in hashes):
+            raise ValueError("provenance: view_sha256 is not a list of texts")
+    except ValueError as err:
+        raise InputError(f"{path}: {err}") from None
+    return PoseReport(poses, len(views), str(report.get("world", "unknown")), pairs,
+                      None if window is None else tuple(window), made.get("remove_plane", False) is True,
+                      tuple(hashes))
 
-    def bad(where: str, problem: str) -> InputError:
-        return InputError(f"{path}: {where}: {problem}")
 
-    views = report.get("views")
-    if not isinstance(views, list):
-        raise InputError(f"{path}: not a poses report (no 'views' list)")
+def _entries(report: dict, key: str, required: bool = False) -> list:
+    """report[key], a list of objects (an absent key: none, unless `required`)."""
+    entries = report.get(key, None if required else [])
+    if not isinstance(entries, list):
+        raise ValueError(f"not a poses report (no '{key}' list)" if required else f"'{key}' is not a list")
+    for i, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise ValueError(f"{key}[{i}]: expected an object")
+    return entries
+
+
+def _view_poses(views: list[dict]) -> dict[int, np.ndarray]:
+    """View number -> T_world_from_view (4, 4) of the views that have one."""
     poses, seen = {}, set()
     for i, entry in enumerate(views):
-        where = f"views[{i}]"
-        if not isinstance(entry, dict) or "view" not in entry or "T_world_from_view" not in entry:
-            raise bad(where, "expected an object with 'view' and 'T_world_from_view'")
+        if "view" not in entry or "T_world_from_view" not in entry:
+            raise ValueError(f"views[{i}]: expected an object with 'view' and 'T_world_from_view'")
         k = entry["view"]
-        if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < len(views):
-            raise bad(where, f"view {k!r} is not a number from 0 to {len(views) - 1}")
+        if not _is_count(k) or k >= len(views):
+            raise ValueError(f"views[{i}]: view {k!r} is not a number from 0 to {len(views) - 1}")
         if k in seen:
-            raise bad(where, f"view {k} appears twice")
+            raise ValueError(f"views[{i}]: view {k} appears twice")
         seen.add(k)
         if entry["T_world_from_view"] is not None:
-            try:
-                poses[k] = _rigid(entry["T_world_from_view"])
-            except ValueError as err:
-                raise bad(f"view {k}", str(err)) from None
-    pairs = []
-    for i, p in enumerate(report.get("pairs", [])):
-        try:
-            source, target = int(p["source"]), int(p["target"])
-            kind, method = str(p["kind"]), str(p["method"])
-            registered, pruned = bool(p["registered"]), bool(p["pruned"])
-            rows = p["T_target_from_source"]
-        except (KeyError, TypeError, ValueError) as err:
-            raise bad(f"pairs[{i}]", f"not a pair entry ({err})") from None
-        try:
-            T = _rigid(rows)
-        except ValueError as err:
-            raise bad(f"pair {source}->{target}", str(err)) from None
-        pairs.append(ReportedPair(source, target, kind, method, registered, pruned, T))
-    made = report.get("provenance", {})
-    if not isinstance(made, dict):
-        raise bad("provenance", "expected an object")
-    window = made.get("depth_range")
-    try:
-        depth_range = None if window is None else tuple(None if x is None else float(x) for x in window)
-    except (TypeError, ValueError):
-        raise bad("provenance", f"depth_range {window!r} is not [near, far]") from None
-    return PoseReport(poses, len(views), str(report.get("world", "unknown")), tuple(pairs),
-                      depth_range, bool(made.get("remove_plane", False)),
-                      tuple(str(h) for h in made.get("view_sha256", ())))
+            poses[k] = _rigid(entry["T_world_from_view"], f"view {k}")
+    return poses
+
+
+def _pair(p: dict, i: int) -> ReportedPair:
+    types = {"source": _is_count, "target": _is_count, "kind": _is_text, "method": _is_text,
+             "registered": _is_flag, "pruned": _is_flag}
+    for key, fits in types.items():
+        if key not in p or not fits(p[key]):
+            raise ValueError(f"pairs[{i}]: {key} is missing or of the wrong type")
+    name = f"pair {p['source']}->{p['target']}"
+    return ReportedPair(p["source"], p["target"], p["kind"], p["method"], p["registered"], p["pruned"],
+                        _rigid(p.get("T_target_from_source"), name))
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_text(value) -> bool:
+    return isinstance(value, str)
+
+
+def _is_flag(value) -> bool:
+    return isinstance(value, bool)
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:
@@ -232,19 +259,19 @@ def read_poses(path: Path) -> dict[int, np.ndarray]:
     return read_pose_report(path).T_world_from_view
 
 
-def _rigid(rows) -> np.ndarray:
-    """The (4, 4) rigid transform `rows`; ValueError saying why not: not 4x4 numbers, not
-    finite, not a rotation (to the 10 digits a report keeps) with [0, 0, 0, 1] below."""
+def _rigid(rows, name: str) -> np.ndarray:
+    """The (4, 4) rigid transform `rows` of entry `name`; ValueError saying why not: not
+    4x4 numbers, not finite, not a rotation and a translation."""
     try:
         T = np.array(rows, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ValueError("the transform is not a 4x4 matrix of numbers") from None
+        raise ValueError(f"{name}: the transform is not a 4x4 matrix of numbers") from None
     if T.shape != (4, 4):
-        raise ValueError(f"the transform has shape {T.shape}, not 4x4")
+        raise ValueError(f"{name}: the transform has shape {T.shape}, not 4x4")
     if not np.isfinite(T).all():
-        raise ValueError("the transform holds NaN or infinity")
-    if not is_rotation(T[:3, :3]) or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
-        raise ValueError("the transform is not rigid (a rotation and a translation)")
+        raise ValueError(f"{name}: the transform holds NaN or infinity")
+    if not is_rigid(T):
+        raise ValueError(f"{name}: the transform is not rigid (a rotation and a translation)")
     return T
 
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from scanalign.errors import InputError
 from scanalign.geometry.camera import normal_map, range_from_zdepth, vertex_map
-from scanalign.geometry.transforms import invert, is_rotation
+from scanalign.geometry.transforms import invert, is_rigid
 from scanalign.io.files import read_image, read_json, read_text
 from scanalign.io.png import read_png
 from scanalign.io.sequence import Sequence, read_sequence
@@ -61,25 +61,16 @@ def read_intrinsic(path: Path) -> tuple[np.ndarray, int, int]:
 
 
 def read_trajectory_log(path: Path) -> list[np.ndarray]:
-    """Redwood .log: per frame a line 'i j n' (i the frame's number, counted up one by one
-    from the first block's) then 4 rows of a camera-to-world 4x4 matrix. InputError names
-    the line (of the file, blank lines counted) that is wrong."""
+    """Redwood .log: per frame a metadata line (three numbers; writers fill them in
+    different ways, so the poses are taken in the order of the file) then 4 rows of a
+    camera-to-world 4x4 matrix. InputError names the line (of the file, blank lines
+    counted) that is wrong."""
     lines = [(number, line.split()) for number, line in enumerate(read_text(path).splitlines(), 1)
              if line.strip()]
     if len(lines) % 5:
         raise InputError(f"{path}: expected blocks of 5 lines, got {len(lines)} lines")
-    poses, first = [], None
+    poses = []
     for start in range(0, len(lines), 5):
-        number, header = lines[start]
-        try:
-            frame = int(header[0])
-        except (IndexError, ValueError):
-            raise InputError(f"{path}: line {number}: expected 'i j n' (the frame's number first), "
-                             f"got {' '.join(header)!r:.40}") from None
-        first = frame if first is None else first
-        if frame != first + len(poses):
-            raise InputError(f"{path}: line {number}: frame {frame} where frame {first + len(poses)} "
-                             "comes next (poses must be in frame order)")
         rows = []
         for number, row in lines[start + 1:start + 5]:
             try:
@@ -91,8 +82,8 @@ def read_trajectory_log(path: Path) -> list[np.ndarray]:
                 raise InputError(f"{path}: line {number}: expected 4 finite numbers, got {len(values)}")
             rows.append(values)
         T = np.array(rows)
-        if not is_rotation(T[:3, :3]) or not np.allclose(T[3], [0, 0, 0, 1]):
-            raise InputError(f"{path}: pose of frame {frame} (line {lines[start + 1][0]}) is not a rigid "
+        if not is_rigid(T):
+            raise InputError(f"{path}: pose {len(poses)} (line {lines[start + 1][0]}) is not a rigid "
                              "transform (rotation and translation)")
         poses.append(T)
     return poses

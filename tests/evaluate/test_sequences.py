@@ -181,7 +181,12 @@ def test_a_poses_report_of_another_sequence_is_refused(turntable, tiny_weights, 
     (lambda r: r.pop("views"), "not a poses report \\(no 'views' list\\)"),
     (lambda r: r["pairs"][0]["T_target_from_source"][1].__setitem__(1, 3.0),
      "pair 0->1: the transform is not rigid"),
-    (lambda r: r["pairs"][0].pop("kind"), r"pairs\[0\]: not a pair entry"),
+    (lambda r: r["pairs"][0].pop("kind"), r"pairs\[0\]: kind is missing or of the wrong type"),
+    (lambda r: r["pairs"][0].__setitem__("registered", "false"),
+     r"pairs\[0\]: registered is missing or of the wrong type"),
+    (lambda r: r["pairs"][0].__setitem__("source", 1.7), r"pairs\[0\]: source is missing"),
+    (lambda r: r.__setitem__("pairs", None), "'pairs' is not a list"),
+    (lambda r: r["provenance"].__setitem__("view_sha256", None), "provenance: view_sha256 is not a list"),
 ])
 def test_a_damaged_poses_report_is_named_with_its_entry_and_fault(turntable, tiny_weights, tmp_path,
                                                                  damage, message):

@@ -7,6 +7,7 @@ from scanalign.geometry.transforms import (
     axis_angle_to_matrix,
     euler_to_matrix,
     invert,
+    is_rigid,
     make_transform,
     matrix_to_euler,
     random_rotation,
@@ -97,3 +98,17 @@ def test_channel_norm_is_the_length_over_channels_with_zero_gradient_at_zero():
     lengths.sum().backward()
     assert torch.allclose(x.grad[0, :, 0, 0], torch.tensor([0.6, 0.8]))
     assert torch.equal(x.grad[0, :, 0, 1], torch.zeros(2))  # no NaN from the zero vector
+
+
+def test_a_rigid_transform_is_known_at_the_precision_a_report_keeps():
+    from scanalign.io.pointcloud import rounded
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        far = make_transform(random_rotation(rng), rng.normal(size=3) * 1e6)
+        assert is_rigid(rounded(far))   # 10 digits of 1e6 leave the rotation 1e-3 apart
+    scaled = make_transform(2.0 * np.eye(3), np.zeros(3))
+    assert not is_rigid(scaled)
+    projective = np.eye(4)
+    projective[3, 0] = 0.5
+    assert not is_rigid(projective)

@@ -40,7 +40,7 @@ def test_frames_are_ordered_by_number_not_by_text(tmp_path):
 def test_a_scaled_trajectory_pose_is_refused(tmp_path):
     scaled = make_transform(2.0 * np.eye(3), [0, 0, 0])
     folder = _recording(tmp_path, ["0.png", "1.png"], [np.eye(4), scaled])
-    with pytest.raises(InputError, match=r"trajectory.log: pose of frame 1 \(line 7\) is not a rigid"):
+    with pytest.raises(InputError, match=r"trajectory.log: pose 1 \(line 7\) is not a rigid"):
         read_rgbd_recording(folder)
 
 
@@ -115,12 +115,14 @@ def test_a_damaged_trajectory_line_is_named_by_its_line_in_the_file(tmp_path):
         read_rgbd_recording(folder)
 
 
-def test_trajectory_frames_out_of_order_are_refused(tmp_path):
-    folder = _recording(tmp_path, ["0.png", "1.png", "2.png"], [np.eye(4)] * 3)
-    text = (folder / "trajectory.log").read_text().replace("1 1 3", "2 2 3", 1)
+def test_trajectory_metadata_lines_are_not_read_as_frame_numbers(tmp_path):
+    # Writers fill them differently: Redwood's "0 0 1", "0 0 2", ... is read in file order.
+    first = make_transform(np.eye(3), [0.1, 0, 0])
+    folder = _recording(tmp_path, ["0.png", "1.png"], [first, np.eye(4)])
+    text = (folder / "trajectory.log").read_text().replace("0 0 2", "0 0 1", 1).replace("1 1 2", "0 0 2", 1)
     (folder / "trajectory.log").write_text(text)
-    with pytest.raises(InputError, match=r"trajectory.log: line 6: frame 2 where frame 1 comes next"):
-        read_rgbd_recording(folder)
+    views = read_rgbd_recording(folder)
+    assert np.allclose(views[0].t, [-0.1, 0, 0]) and np.allclose(views[1].t, 0)
 
 
 def test_two_trajectories_are_refused(tmp_path):
