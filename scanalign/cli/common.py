@@ -53,10 +53,15 @@ err_console = make_console(stderr=True)
 EXIT_BAD_INPUT = 2
 
 
-def fail(message: str) -> None:
-    """Print one line to stderr and exit with code 2."""
+def print_error(message: str) -> None:
+    """Print one error line to stderr, the message as it is (no markup read into it)."""
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True,
                       emoji=False)
+
+
+def fail(message: str) -> None:
+    """Print one error line to stderr and exit with code 2."""
+    print_error(message)
     raise typer.Exit(EXIT_BAD_INPUT)
 
 

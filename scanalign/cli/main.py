@@ -6,24 +6,29 @@ import sys
 
 import typer
 import typer.rich_utils
-from rich.markup import escape
+from typer.core import TyperGroup
 
 from scanalign import __version__
 from scanalign.cli import align, info, synth, train
 from scanalign.cli import eval as eval_cmd
-from scanalign.cli.common import LOG_WIDTH, err_console, writes_to_log
+from scanalign.cli.common import LOG_WIDTH, err_console, print_error, writes_to_log
+from scanalign.cli.entry import EXIT_INTERRUPTED
 
 
-class ScanalignApp(typer.Typer):
-    """The app, whose help piped to a pager or a file is laid out as wide as the logs, and
-    whose usage errors (a missing argument, a value of the wrong type) are one line, as
-    every other error is: Typer's are a box of five or more."""
+class ScanalignGroup(TyperGroup):
+    """The root command, whose help piped to a pager or a file is laid out as wide as the
+    logs, whose usage errors (a missing argument, a value of the wrong type) are one
+    line, as every other error is (Typer's are a box of five or more), and whose Ctrl-C
+    while the arguments are read is "interrupted" too."""
 
-    def __call__(self, *args, **kwargs):
+    def main(self, *args, standalone_mode: bool = True, **kwargs):
+        if not standalone_mode:
+            return super().main(*args, standalone_mode=False, **kwargs)
         _help_as_wide_as_logs()
         try:
-            code = super().__call__(*args, standalone_mode=False, **kwargs)
+            code = super().main(*args, standalone_mode=False, **kwargs)
         except typer.Abort:
+            print_error("aborted")
             sys.exit(1)
         except Exception as err:
             # Click's exceptions, by name: Typer ships its own copy of click (0.2x) or
@@ -31,15 +36,14 @@ class ScanalignApp(typer.Typer):
             kinds = {kind.__name__ for kind in type(err).__mro__}
             if "ClickException" not in kinds:
                 raise
-            if "NoArgsIsHelpError" in kinds:
-                typer.rich_utils.rich_format_error(err)   # the help, as Typer shows it
-            else:
+            if "NoArgsIsHelpError" not in kinds:   # that one has shown the help
                 context = getattr(err, "ctx", None)
                 command = context.command_path if context is not None else "scanalign"
-                err_console.print(f"[bold red]error:[/] {escape(err.format_message())} "
-                                  f"(see {escape(command)} --help)", highlight=False, soft_wrap=True,
-                                  emoji=False)
+                print_error(f"{err.format_message()} (see {command} --help)")
             sys.exit(err.exit_code)
+        # Not standalone, Typer returns an exit's code; the commands return nothing.
+        if code == EXIT_INTERRUPTED:   # a Ctrl-C Typer caught before a command ran
+            err_console.print("interrupted", highlight=False)
         sys.exit(code if isinstance(code, int) else 0)
 
 
@@ -63,8 +67,9 @@ def _help_as_wide_as_logs() -> None:
     typer.rich_utils._get_rich_console = console
 
 
-app = ScanalignApp(
+app = typer.Typer(
     name="scanalign",
+    cls=ScanalignGroup,
     help="Align a turntable sequence of partial RGB-D scans into one fused point cloud.",
     no_args_is_help=True,
     add_completion=False,

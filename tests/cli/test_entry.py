@@ -23,6 +23,14 @@ def test_a_usage_error_is_one_line_with_exit_code_2(argv, message, capsys):
     assert err.rstrip().endswith("--help)")   # where to look next
 
 
+def test_the_test_runner_meets_the_same_one_line_errors():
+    from typer.testing import CliRunner
+
+    result = CliRunner().invoke(app, ["align", "scans"])
+    assert result.exit_code == 2
+    assert result.output.count("\n") == 1 and "Missing option '--output' / '-o'" in result.output
+
+
 def test_help_and_version_still_exit_0(capsys):
     for argv in (["--version"], ["align", "--help"]):
         with pytest.raises(SystemExit) as stop:
