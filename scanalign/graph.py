@@ -9,7 +9,7 @@ tests/test_graph.py checks on a loop with injected drift.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,6 +71,12 @@ class GraphResult:
 
 def largest_consistent_part(view_ids: Sequence[int], edges: Sequence[PoseEdge]) -> list[int]:
     """The connected component of `edges` with the most views (ties: the lowest view)."""
+    return max(connected_parts(view_ids, edges), key=lambda part: (len(part), -part[0]))
+
+
+def connected_parts(view_ids: Iterable[int], edges: Iterable) -> list[list[int]]:
+    """The views joined by `edges` (anything with a source and a target view), part by
+    part, each sorted; edges to other views are ignored."""
     parent = {v: v for v in view_ids}
 
     def root(v: int) -> int:
@@ -80,11 +86,12 @@ def largest_consistent_part(view_ids: Sequence[int], edges: Sequence[PoseEdge]) 
         return v
 
     for e in edges:
-        parent[root(e.source)] = root(e.target)
+        if e.source in parent and e.target in parent:
+            parent[root(e.source)] = root(e.target)
     parts: dict[int, list[int]] = {}
-    for v in sorted(view_ids):
+    for v in sorted(parent):
         parts.setdefault(root(v), []).append(v)
-    return max(parts.values(), key=lambda part: (len(part), -part[0]))
+    return list(parts.values())
 
 
 def chain_poses(edges: Sequence[PoseEdge], root: int,

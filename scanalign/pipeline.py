@@ -32,6 +32,7 @@ from scanalign.graph import (
     PoseEdge,
     chain_poses,
     closes_loop,
+    connected_parts,
     optimise,
     view_indexed_graph,
 )
@@ -243,7 +244,7 @@ def align_sequence(views: Sequence[View], options: AlignOptions | None = None,
                         for key, result in pairs)
         warnings = (_check_aligned(len(views), reports, graph, options)
                     + _order_warnings(reports, graph.T_world_from_view.keys(), step, options.turntable)
-                    + _standstill_warnings(reports, clouds[0].size))
+                    + _standstill_warnings(reports, graph.T_world_from_view.keys(), clouds[0].size))
         if options.loop and len(views) < 3:
             warnings += ("a loop was asked for, but 2 views have none to close: last -> first is "
                          "the pair already registered",)
@@ -274,21 +275,9 @@ def loop_is_closed(pairs: Iterable, aligned_views: Iterable[int]) -> bool:
     extends the chain: nothing checks it.)"""
     aligned = set(aligned_views)
     kept = [p for p in pairs if p.registered and not p.pruned and {p.source, p.target} <= aligned]
-    return any(p.kind == "loop" and _joined(p.source, p.target, [q for q in kept if q is not p])
+    return any(p.kind == "loop" and any({p.source, p.target} <= set(part) for part in
+                                        connected_parts(aligned, [q for q in kept if q is not p]))
                for p in kept)
-
-
-def _joined(a: int, b: int, pairs: Sequence) -> bool:
-    """Whether views a and b are connected through `pairs` (source, target each)."""
-    reached, frontier = {a}, [a]
-    while frontier:
-        view = frontier.pop()
-        for p in pairs:
-            for here, there in ((p.source, p.target), (p.target, p.source)):
-                if here == view and there not in reached:
-                    reached.add(there)
-                    frontier.append(there)
-    return b in reached
 
 
 # A pair's (source, target, kind).
@@ -678,8 +667,10 @@ def _off_turntable(pairs: list[_Pair], step: CommonStep | None,
     backwards) by more than twice the steps' agreement, as views out of order and a
     wrong pose do. Only pairs that do not make one step forward are looked at, and only
     on a step with a clear axis; views out of order but registered right turn by whole
-    steps, and stay (warned of by _order_warnings). Loop edges are the pose graph's to
-    judge: they are checked against the cycle they close."""
+    steps, and stay (warned of by _order_warnings). A step of 20 degrees or less leaves
+    no pose that far from a whole number of steps: there the rule fails nothing. Loop
+    edges are left to the pose graph, which checks one against the cycle it closes (one
+    standing in for a missing pair goes unchecked)."""
     if step is None or options is None or not step.has_axis(options):
         return pairs
     checked = []
@@ -729,10 +720,12 @@ size) than this did not move: the same view twice, or an object that did not tur
 sweep of 1-degree steps turns ten times as far)."""
 
 
-def _standstill_warnings(reports: Sequence[PairReport], size: float) -> tuple[str, ...]:
-    """The kept odometry pairs whose views are where each other's are."""
+def _standstill_warnings(reports: Sequence[PairReport], aligned: Iterable[int],
+                         size: float) -> tuple[str, ...]:
+    """The kept odometry pairs between `aligned` views whose views are where each other's are."""
+    aligned = set(aligned)
     still = [r for r in reports if r.kind == "odometry" and r.registered and not r.pruned
-             and r.step_deg < STANDSTILL_DEG
+             and {r.source, r.target} <= aligned and r.step_deg < STANDSTILL_DEG
              and np.linalg.norm(r.T_target_from_source[:3, 3]) < STANDSTILL_SHIFT * size]
     return tuple(f"pair {r.source}->{r.target} moved {r.step_deg:.2f}°: the same view twice, "
                  "or the object did not turn between them?" for r in still)

@@ -98,7 +98,10 @@ class CommonStep:
     def whole_steps_off_deg(self, T: np.ndarray) -> float:
         """How far (degrees) the (4, 4) pose T's rotation is from the nearest whole
         number of steps, backwards or forwards: what any two views of one turntable
-        are apart, in whatever order they come."""
+        are apart, in whatever order they come. For a step with an axis (`has_axis`):
+        a step of a few degrees would make hundreds of whole numbers to try."""
+        if self.angle_deg() < 1.0:
+            raise ValueError(f"a step of {self.angle_deg():.2g} degrees has no whole numbers to measure by")
         steps = int(np.ceil(180.0 / self.angle_deg()))
         R_step = self.T[:3, :3]
         return min(rotation_angle_deg(T[:3, :3] @ np.linalg.matrix_power(R_step, m).T)

@@ -56,10 +56,12 @@ def read_sequence(folder: Path) -> Sequence:
 
 
 def _renumbering(ids: list[int]) -> tuple[str, ...]:
-    """A note when the folder's view numbers skip: the reports number views by position."""
+    """A note when the folder's view numbers are not 0..N-1: the reports number views by
+    position."""
     moved = [(position, k) for position, k in enumerate(ids) if position != k]
     if not moved:
         return ()
     named = ", ".join(f"view {position} is depth{k}.png" for position, k in moved[:3])
-    return (f"view numbers skip ({len(ids)} views, the last depth{ids[-1]}.png): messages and "
-            f"reports number the views by position ({named}{', ...' if len(moved) > 3 else ''})",)
+    return (f"view numbers are not 0..{len(ids) - 1} ({len(ids)} views, the last depth{ids[-1]}.png): "
+            f"messages and reports number the views by position ({named}"
+            f"{', ...' if len(moved) > 3 else ''})",)
