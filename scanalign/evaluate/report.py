@@ -151,7 +151,7 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation],
     rows = []
     for e in evaluations:
         s = e.surface
-        rows.append((Path(e.folder).name, _short_pipeline(e.estimator),
+        rows.append((Path(e.folder).name, short_pipeline(e.estimator),
                      f"{len(e.aligned_views)}/{e.n_views}",
                      "yes" if e.loop_closed else "no", fmt(e.trajectory.rotation_rmse_deg, 2),
                      fmt(e.trajectory.translation_rmse_pct, 2),
@@ -165,7 +165,7 @@ def sequences_table(evaluations: Sequence[SequenceEvaluation],
                  "% of the object size; drift: RRE of the last view's pose relative to view 0")
 
 
-def _short_pipeline(estimator: str) -> str:
+def short_pipeline(estimator: str) -> str:
     """An estimator name without its weights path or stage list ("network", "classical",
     "classical + scanalign stages"), keeping an ablation's "without joint refinement"."""
     short = estimator.split(" (")[0].split(":")[0]

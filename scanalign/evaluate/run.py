@@ -15,6 +15,7 @@ from scanalign.evaluate.report import (
     pair_tables,
     report_json,
     sequence_tables,
+    short_pipeline,
     write_markdown,
     write_report_json,
 )
@@ -98,9 +99,11 @@ def write_outputs(evaluation: Evaluation, seed: int, json_path: Path | None = No
 
 
 def recall_panels(evaluation: Evaluation) -> dict:
-    """Plot panels: all pairs and each light mode per method; a sequence's pairs as 'align'."""
+    """Plot panels: all pairs and each light mode per method; a sequence's pairs under the
+    name of what posed them ("network", "classical", "poses file", ...)."""
     if isinstance(evaluation, SequenceEvaluation):
-        return {Path(evaluation.folder).name: {"align": [p.errors.rre_deg for p in evaluation.pairs]}}
+        return {Path(evaluation.folder).name: {short_pipeline(evaluation.estimator):
+                                               [p.errors.rre_deg for p in evaluation.pairs]}}
     lights = [g.light for g in evaluation.groups if g.step_bin is None]
     return {("all pairs" if light == "all" else f"{light} light"): rotation_errors(evaluation, light)
             for light in lights}

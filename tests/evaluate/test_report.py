@@ -106,6 +106,16 @@ def test_recall_panels(pair_evaluation):
     assert len(panels["all pairs"]["icp"]) == 3
 
 
+def test_a_sequence_curve_is_named_by_what_posed_it(sequence_evaluation):
+    import dataclasses
+
+    for estimator, name in (("network (w.safetensors)", "network"), ("poses file (p.json)", "poses file"),
+                            ("classical: FPFH + RANSAC, ICP, pose graph", "classical")):
+        panels = recall_panels(dataclasses.replace(sequence_evaluation, estimator=estimator))
+        (curves,) = panels.values()
+        assert list(curves) == [name]
+
+
 @pytest.mark.parametrize("value, digits, text", [(1.0, 1, "1.0"), (12.3456, 2, "12.35")])
 def test_fmt(value, digits, text):
     assert fmt(value, digits) == text
