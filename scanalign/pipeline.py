@@ -671,7 +671,7 @@ def _off_turntable(pairs: list[_Pair], step: CommonStep | None,
     no pose that far from a whole number of steps: there the rule fails nothing. Loop
     edges are left to the pose graph, which checks one against the cycle it closes (one
     standing in for a missing pair goes unchecked)."""
-    if step is None or options is None or not step.has_axis(options):
+    if not _clear_axis(step, options):
         return pairs
     checked = []
     for key, result in pairs:
@@ -689,8 +689,19 @@ def _failed(result: PairResult, reason: str) -> PairResult:
     """The result with its best candidate's verdict failed for `reason`."""
     best = result.best
     verdict = replace(best.verdict, failures=best.verdict.failures + (reason,))
-    return replace(result, candidates=(replace(best, verdict=verdict),
-                                                   *result.candidates[1:]))
+    return replace(result, candidates=(replace(best, verdict=verdict), *result.candidates[1:]))
+
+
+def _clear_axis(step: CommonStep | None, options: TurntableOptions | None) -> bool:
+    """Whether there is a common step whose axis is well defined to judge turns by."""
+    return step is not None and options is not None and step.has_axis(options)
+
+
+def _kept_odometry(reports: Sequence[PairReport], aligned: Iterable[int]) -> list[PairReport]:
+    """The odometry pairs registered and kept by the pose graph between `aligned` views."""
+    aligned = set(aligned)
+    return [r for r in reports if r.kind == "odometry" and r.registered and not r.pruned
+            and {r.source, r.target} <= aligned]
 
 
 def _order_warnings(reports: Sequence[PairReport], aligned: Iterable[int], step: CommonStep | None,
@@ -698,19 +709,12 @@ def _order_warnings(reports: Sequence[PairReport], aligned: Iterable[int], step:
     """The kept odometry pairs between `aligned` views that do not turn by about one
     common step: backwards, or by several steps, as views out of turntable order or a
     missing view make them (none for a step without a clear axis)."""
-    if step is None or options is None or not step.has_axis(options):
+    if not _clear_axis(step, options):
         return ()
-    aligned = set(aligned)
-    warnings = []
-    for r in reports:
-        if r.kind != "odometry" or not r.registered or r.pruned or not {r.source, r.target} <= aligned:
-            continue
-        if not step.is_one_step(r.T_target_from_source):
-            turn = step.turn_deg(r.T_target_from_source)
-            warnings.append(f"pair {r.source}->{r.target} turns {turn:.1f}° about the turntable "
-                            f"axis, the common step {step.angle_deg():.1f}°: views out of order "
-                            "or missing, or a wrong pose?")
-    return tuple(warnings)
+    return tuple(f"pair {r.source}->{r.target} turns {step.turn_deg(r.T_target_from_source):.1f}° about "
+                 f"the turntable axis, the common step {step.angle_deg():.1f}°: views out of order or "
+                 "missing, or a wrong pose?"
+                 for r in _kept_odometry(reports, aligned) if not step.is_one_step(r.T_target_from_source))
 
 
 STANDSTILL_DEG = 0.1
@@ -723,9 +727,7 @@ sweep of 1-degree steps turns ten times as far)."""
 def _standstill_warnings(reports: Sequence[PairReport], aligned: Iterable[int],
                          size: float) -> tuple[str, ...]:
     """The kept odometry pairs between `aligned` views whose views are where each other's are."""
-    aligned = set(aligned)
-    still = [r for r in reports if r.kind == "odometry" and r.registered and not r.pruned
-             and {r.source, r.target} <= aligned and r.step_deg < STANDSTILL_DEG
+    still = [r for r in _kept_odometry(reports, aligned) if r.step_deg < STANDSTILL_DEG
              and np.linalg.norm(r.T_target_from_source[:3, 3]) < STANDSTILL_SHIFT * size]
     return tuple(f"pair {r.source}->{r.target} moved {r.step_deg:.2f}°: the same view twice, "
                  "or the object did not turn between them?" for r in still)

@@ -142,13 +142,11 @@ def _estimator(weights: Path | None, methods: tuple[str, ...] | None):
         REFINED,
         NetworkHypotheses,
         NetworkPoseEstimator,
-        require_weights,
     )
 
-    path = require_weights(weights)
     methods = methods or DEFAULT_HYPOTHESES
-    estimator = NetworkPoseEstimator(path, refine=REFINED in methods)
-    return (NetworkHypotheses(estimator, methods), path,
+    estimator = NetworkPoseEstimator(weights, refine=REFINED in methods)
+    return (NetworkHypotheses(estimator, methods), estimator.path,
             estimator.refine_path if REFINED in methods else None)
 
 

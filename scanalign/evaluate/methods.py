@@ -49,7 +49,6 @@ from scanalign.register.network import (
     REFINED,
     NetworkEstimate,
     NetworkPoseEstimator,
-    require_weights,
 )
 from scanalign.scan import View
 
@@ -65,8 +64,8 @@ def load_network(weights: Path | None, refine: bool = True) -> tuple[NetworkPose
     """(the network, its weights file): `weights`, else $SCANALIGN_WEIGHTS, else the
     shipped weights; InputError as `require_weights` where that file is not there.
     refine: the refined pose's weights are loaded too."""
-    path = readable(require_weights(weights))
-    return NetworkPoseEstimator(path, refine=refine), path
+    estimator = NetworkPoseEstimator(weights, refine=refine)
+    return estimator, readable(estimator.path)
 
 
 class MethodFailure(Exception):

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from scanalign.errors import InputError, RegistrationError
+from scanalign.evaluate.methods import load_network
 from scanalign.evaluate.metrics import PoseErrors, pose_errors
 from scanalign.evaluate.sequence_metrics import (
     SurfaceErrors,
@@ -45,13 +46,7 @@ from scanalign.pipeline import (
 )
 from scanalign.preprocess import unit_cube_normalisation
 from scanalign.register import GlobalOptions, JointOptions, RegisterOptions, sequence_size
-from scanalign.register.network import (
-    DEFAULT_HYPOTHESES,
-    REFINED,
-    NetworkHypotheses,
-    NetworkPoseEstimator,
-    require_weights,
-)
+from scanalign.register.network import DEFAULT_HYPOTHESES, REFINED, NetworkHypotheses
 from scanalign.scan import View
 from scanalign.turntable import TurntableOptions
 
@@ -194,9 +189,9 @@ def evaluate_sequence(folder: Path, weights: Path | None = None, seed: int = 0,
         hypotheses = _no_hypotheses
     else:
         # As align runs it: a weights file that is not there is an error, not another pipeline.
-        path = require_weights(weights)
         methods = methods or DEFAULT_HYPOTHESES
-        hypotheses = NetworkHypotheses(NetworkPoseEstimator(path, refine=REFINED in methods), methods)
+        estimator, path = load_network(weights, refine=REFINED in methods)
+        hypotheses = NetworkHypotheses(estimator, methods)
         name = f"network ({path})"
         if options.joint is None:
             name += f", {WITHOUT_JOINT}"

@@ -36,11 +36,10 @@ def read_manifest(root: Path) -> dict:
 def manifest_splits(root: Path) -> dict[str, dict]:
     """The split entries of ROOT/dataset.json ({} without a readable one): what the
     manifest records of each split, whatever else it holds."""
-    path = Path(root) / MANIFEST
     try:
-        manifest = read_json_object(path) if path.is_file() else {}
+        manifest = read_manifest(root)
     except InputError:
-        return {}  # a damaged manifest: the dataset's readers name it
+        return {}  # missing or damaged: the dataset's readers name it
     splits = manifest.get("splits")
     return {k: v for k, v in splits.items() if isinstance(v, dict)} if isinstance(splits, dict) else {}
 

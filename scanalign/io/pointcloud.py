@@ -187,7 +187,7 @@ def read_pose_report(path: Path) -> PoseReport:
             raise ValueError("provenance: expected an object")
         window = made.get("depth_range")
         if window is not None and not (isinstance(window, list) and len(window) == 2
-                                       and all(_is_number(x) or x is None for x in window)):
+                                       and all(x is None or type(x) in (int, float) for x in window)):
             raise ValueError(f"provenance: depth_range {window!r} is not [near, far]")
         hashes = made.get("view_sha256", [])
         if not isinstance(hashes, list) or not all(isinstance(h, str) for h in hashes):
@@ -217,7 +217,7 @@ def _view_poses(views: list[dict]) -> dict[int, np.ndarray]:
         if "view" not in entry or "T_world_from_view" not in entry:
             raise ValueError(f"views[{i}]: expected an object with 'view' and 'T_world_from_view'")
         k = entry["view"]
-        if not _is_count(k) or k >= len(views):
+        if type(k) is not int or not 0 <= k < len(views):
             raise ValueError(f"views[{i}]: view {k!r} is not a number from 0 to {len(views) - 1}")
         if k in seen:
             raise ValueError(f"views[{i}]: view {k} appears twice")
@@ -227,31 +227,17 @@ def _view_poses(views: list[dict]) -> dict[int, np.ndarray]:
     return poses
 
 
+_PAIR_TYPES = {"source": int, "target": int, "kind": str, "method": str, "registered": bool, "pruned": bool}
+"""A reported pair's keys and their JSON types (exactly: true is no view number, 1 no flag)."""
+
+
 def _pair(p: dict, i: int) -> ReportedPair:
-    types = {"source": _is_count, "target": _is_count, "kind": _is_text, "method": _is_text,
-             "registered": _is_flag, "pruned": _is_flag}
-    for key, fits in types.items():
-        if key not in p or not fits(p[key]):
+    for key, kind in _PAIR_TYPES.items():
+        if type(p.get(key)) is not kind or (kind is int and p[key] < 0):
             raise ValueError(f"pairs[{i}]: {key} is missing or of the wrong type")
     name = f"pair {p['source']}->{p['target']}"
     return ReportedPair(p["source"], p["target"], p["kind"], p["method"], p["registered"], p["pruned"],
                         _rigid(p.get("T_target_from_source"), name))
-
-
-def _is_count(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _is_text(value) -> bool:
-    return isinstance(value, str)
-
-
-def _is_flag(value) -> bool:
-    return isinstance(value, bool)
 
 
 def read_poses(path: Path) -> dict[int, np.ndarray]:

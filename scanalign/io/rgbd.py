@@ -23,7 +23,7 @@ from scanalign.geometry.transforms import invert, is_rigid
 from scanalign.io.files import read_image, read_json, read_text
 from scanalign.io.png import read_png
 from scanalign.io.sequence import Sequence, read_sequence
-from scanalign.io.views import check_intrinsics
+from scanalign.io.views import check_intrinsics, list_view_ids
 from scanalign.scan import View
 
 if TYPE_CHECKING:
@@ -36,9 +36,11 @@ DEFAULT_DEPTH_SCALE = 1000.0
 RGB-D sensors store depth."""
 
 
+RECORDING_FOLDERS = ("color", "depth")
+
+
 def is_rgbd_recording(folder: Path) -> bool:
-    folder = Path(folder)
-    return (folder / "color").is_dir() and (folder / "depth").is_dir()
+    return all((Path(folder) / name).is_dir() for name in RECORDING_FOLDERS)
 
 
 def read_intrinsic(path: Path) -> tuple[np.ndarray, int, int]:
@@ -159,6 +161,7 @@ def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
     order, no mesh; depth_scale: its raw depth units per metre); isolation: what of each
     view to keep (the object without the room), None for everything."""
     if not is_rgbd_recording(folder):
+        _check_not_half_a_recording(Path(folder))
         sequence = read_sequence(folder)
     else:
         views = read_rgbd_recording(folder, depth_scale)
@@ -169,6 +172,16 @@ def read_scans(folder: Path, depth_scale: float = DEFAULT_DEPTH_SCALE,
 
     views, notes = isolate_views(sequence.views, isolation)
     return dataclasses.replace(sequence, views=views, notes=sequence.notes + notes)
+
+
+def _check_not_half_a_recording(folder: Path) -> None:
+    """InputError for a folder without views that holds one of a recording's two frame
+    folders: it says which is missing, not that image<k>.png are."""
+    half = [name for name in RECORDING_FOLDERS if (folder / name).is_dir()]
+    if half and not list_view_ids(folder):
+        missing = next(name for name in RECORDING_FOLDERS if name not in half)
+        raise InputError(f"{folder}: has {half[0]}/ but no {missing}/: an RGB-D recording needs "
+                         "both (and a camera intrinsic JSON)")
 
 
 def _read_frame(color_path, depth_path, K, size, depth_scale, T_world_from_cam) -> View:

@@ -37,11 +37,6 @@ def read_sequence(folder: Path) -> Sequence:
         raise InputError(f"{folder}: is a pair dataset (train/, test/); align takes a sequence "
                          "of views, eval --gt measures a dataset")
     if not ids:
-        half = [name for name in ("color", "depth") if (Path(folder) / name).is_dir()]
-        if half:
-            missing = ({"color", "depth"} - set(half)).pop()
-            raise InputError(f"{folder}: has {half[0]}/ but no {missing}/: an RGB-D recording needs "
-                             "both (and a camera intrinsic JSON)")
         raise InputError(f"{folder}: holds no views (expected image<k>.png, depth<k>.png, ...)")
     views = [read_view(folder, k) for k in ids]
     size = views[0].shape

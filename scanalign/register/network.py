@@ -114,12 +114,14 @@ class NetworkEstimate:
 class NetworkPoseEstimator:
     """Loads the weights once; `estimate(view0, view1)` per pair.
 
-    refine: whether the refined pose will be asked for; without it the refined pose's
-    weights are neither looked for nor loaded, and its passes run on the first pose's.
+    path: the weights file (`require_weights`: `weights`, else $SCANALIGN_WEIGHTS, else
+    the shipped ones); refine: whether the refined pose will be asked for; without it
+    the refined pose's weights are neither looked for nor loaded, and its passes run on
+    the first pose's.
     """
 
     def __init__(self, weights: Path | None = None, device: str = "cpu", refine: bool = True):
-        path = require_weights(weights)
+        self.path = path = require_weights(weights)
         self.model = _load(path, device)
         self.size = _network_size(path, read_metadata(path))
         self.refine_path = refine_weights_for(path) if refine else path

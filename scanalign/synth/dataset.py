@@ -17,6 +17,7 @@ import numpy as np
 from scanalign.errors import InputError
 from scanalign.geometry.raycast import MeshCaster
 from scanalign.io.atomic import make_folder, write_json
+from scanalign.io.dataset import MANIFEST, write_manifest
 from scanalign.io.pairs import write_pair
 from scanalign.synth.backgrounds import NUM_BACKGROUNDS
 from scanalign.synth.objects import ObjectSpec, build_mesh, library_objects, user_objects
@@ -135,7 +136,7 @@ def render_dataset(out: Path, split: str = "train", count: int = 1000,
     # The manifest before the split's folder: a folder with files but no manifest is
     # refused as someone else's (a shard starting beside this one, a rerun).
     make_folder(out)
-    write_json(out / "dataset.json", manifest)
+    write_manifest(out, manifest)
     make_folder(folder)
     job = Job(str(folder), split, seed, objects, options, realism, sensor_fraction,
               1 if workers > 1 else 0)
@@ -232,7 +233,7 @@ def claimed_manifest(out: Path, split: str, entry: dict) -> dict:
     rendered with other settings (its scenes would not belong together). The recorded
     count is the largest asked for, so a split can be extended with --resume.
     """
-    manifest_path = out / "dataset.json"
+    manifest_path = out / MANIFEST
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
     manifest = {"generator": GENERATOR, "generator_version": GENERATOR_VERSION,

@@ -155,6 +155,8 @@ class Trainer:
         self.step = 0
         self.best_score = math.inf
         self.started: dict = {}
+        # What fixes the training set's scenes: checked on resume, recorded in config.json.
+        self.train_split_sha256 = _train_split_sha256(cfg.data)
         _check_out_folder(cfg)
         make_folder(cfg.out)
         if self.ctx.is_main:  # a killed run's half-written files (a checkpoint's: tens of MB)
@@ -171,7 +173,7 @@ class Trainer:
         started = read_json(config) if config.is_file() else {}
         started = started if isinstance(started, dict) else {}
         _check_same_run(self.cfg, started, config)
-        _check_same_start(self.cfg, started, config)
+        _check_same_start(self.cfg, started, config, self.train_split_sha256)
         self.started = started
         state = load_checkpoint(self.cfg.out)
         try:
@@ -211,7 +213,7 @@ class Trainer:
             # file at `init` be replaced later (the card follows it); a resumed run keeps
             # the `init` it started from (a resume may leave --init out).
             record = {**self.cfg.to_json(), "init_sha256": self.init_sha256,
-                      "train_split_sha256": _train_split_sha256(self.cfg.data)}
+                      "train_split_sha256": self.train_split_sha256}
             if "init" in self.started:
                 record["init"] = self.started["init"]
             write_json(self.cfg.out / CONFIG_FILE, record)
@@ -350,11 +352,11 @@ def _whole_steps(single_process: bool) -> Iterator[_StepGuard]:
     # Signal handlers live in the main thread only; an ignored SIGINT (or one not set
     # from Python) stays as it is; with several processes one rank could stop between
     # steps while another waits in the step's all-reduce, so they keep Ctrl-C as usual.
+    guard = _StepGuard(previous)
     if (threading.current_thread() is not threading.main_thread() or not callable(previous)
             or not single_process):
-        yield _StepGuard(previous)
+        yield guard
         return
-    guard = _StepGuard(previous)
     signal.signal(signal.SIGINT, guard.handler)
     try:
         yield guard
@@ -381,12 +383,14 @@ def _check_same_run(cfg: TrainConfig, started: dict, config: Path) -> None:
                              f"with {now[key]!r} cannot continue it (give its options, or another --out)")
 
 
-def _check_same_start(cfg: TrainConfig, started: dict, config: Path) -> None:
+def _check_same_start(cfg: TrainConfig, started: dict, config: Path,
+                      train_split_sha256: str | None) -> None:
     """InputError when --resume names another training set (its dataset.json's train
-    split) or other --init weights than the run at cfg.out started with: the checkpoint
-    would go on with other data, or the record would name weights it never started
-    from. --init may be left out on resume (the checkpoint holds the weights)."""
-    theirs, ours = started.get("train_split_sha256"), _train_split_sha256(cfg.data)
+    split, whose sha256 is `train_split_sha256`) or other --init weights than the run
+    at cfg.out started with: the checkpoint would go on with other data, or the record
+    would name weights it never started from. --init may be left out on resume (the
+    checkpoint holds the weights)."""
+    theirs, ours = started.get("train_split_sha256"), train_split_sha256
     if theirs is not None and ours != theirs:
         what = ("has no dataset.json train split" if ours is None
                 else "its dataset.json records another train split")
